@@ -1,0 +1,29 @@
+# egoloc — every target that needs the package builds .venv from nothing first.
+PY      := .venv/bin/python
+PIP     := .venv/bin/pip
+export NUMBA_CACHE_DIR := $(CURDIR)/.numba_cache
+export MPLBACKEND := Agg
+
+.PHONY: venv test test-all demo reproduce bench clean
+
+venv: .venv/.installed
+
+.venv/.installed: setup.cfg pyproject.toml
+	test -x $(PY) || python3 -m venv .venv
+	$(PIP) install -q --disable-pip-version-check torch==2.13.0
+	$(PIP) install -q --disable-pip-version-check -e .[dev]
+	touch $@
+
+# pytest exit code 5 means "no tests collected": not a failure for an empty selection.
+test: venv
+	$(PY) -m pytest -q tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
+
+test-all: venv
+	$(PY) -m pytest -q -m "" tests
+
+demo: venv
+	$(PY) -m egoloc demo -o runs/demo
+
+clean:
+	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +
+	rm -rf .numba_cache .pytest_cache

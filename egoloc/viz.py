@@ -1,0 +1,89 @@
+"""Pictures: bird's-eye maps and label views (matplotlib, Agg backend)."""
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
+
+from egoloc import LABEL_ID, LABELS  # noqa: E402
+from egoloc.workspace.render import LABEL_COLORS, colorize  # noqa: E402
+
+_FLOOR_LIKE = (LABEL_ID["floor"], LABEL_ID["ceiling"])
+
+
+def draw_map(ax, ws, grid_m=2.0, rooms=True):
+    """Bird's-eye view of a workspace on ``ax``: boxes coloured by label (lower boxes
+    first, so tall ones stay visible), the ``grid_m`` place grid, room names."""
+    x0, y0, x1, y1 = ws.extent
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color=LABEL_COLORS[1] / 255 * 0.5 + 0.5))
+    order = np.argsort(ws.boxes[:, 5])
+    for b in ws.boxes[order]:
+        lab = int(b[6])
+        if lab in _FLOOR_LIKE:
+            continue
+        ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1],
+                               color=LABEL_COLORS[lab] / 255, lw=0))
+    if grid_m:
+        for gx in np.arange(x0, x1 + 1e-9, grid_m):
+            ax.axvline(gx, color="k", lw=0.3, alpha=0.35)
+        for gy in np.arange(y0, y1 + 1e-9, grid_m):
+            ax.axhline(gy, color="k", lw=0.3, alpha=0.35)
+    if rooms:
+        for room in ws.rooms:
+            r = room.rect
+            ax.text((r[0] + r[2]) / 2, (r[1] + r[3]) / 2, room.kind, ha="center", va="center",
+                    fontsize=6, alpha=0.6)
+    ax.set_xlim(x0 - 0.2, x1 + 0.2)
+    ax.set_ylim(y0 - 0.2, y1 + 0.2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def label_legend(fig, labels=None, **kw):
+    """A legend with one patch per label (all labels by default)."""
+    labels = range(len(LABELS)) if labels is None else labels
+    handles = [Patch(color=LABEL_COLORS[i] / 255, label=LABELS[i]) for i in labels]
+    return fig.legend(handles=handles, **kw)
+
+
+def save(fig, path, dpi=120):
+    """Write a figure atomically (temp file, then rename) and close it."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp{ext or '.png'}"
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def map_figure(ws, path, poses=None):
+    """Save a bird's-eye map of ``ws`` (with optional (n, 3) poses drawn as arrows)."""
+    x0, y0, x1, y1 = ws.extent
+    fig, ax = plt.subplots(figsize=(2 + 0.5 * (x1 - x0), 1 + 0.5 * (y1 - y0)))
+    draw_map(ax, ws)
+    if poses is not None:
+        poses = np.atleast_2d(poses)
+        ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]),
+                  color="red", scale=25, width=0.004)
+    ax.set_title(f"{ws.name}: {x1 - x0:.0f} m x {y1 - y0:.0f} m, 2 m grid")
+    label_legend(fig, [i for i in range(len(LABELS)) if i not in _FLOOR_LIKE],
+                 loc="upper center", ncol=8, fontsize=7, bbox_to_anchor=(0.5, 0.0))
+    save(fig, path)
+
+
+def view_figure(image, path, title="", legend=True):
+    """Save one view: a label image (H, W) is colour-coded, an RGB image shown as is."""
+    fig, ax = plt.subplots(figsize=(4.2, 4.6))
+    rgb = colorize(image) if image.ndim == 2 else image
+    ax.imshow(rgb, interpolation="nearest")
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=8)
+    if legend and image.ndim == 2:
+        label_legend(fig, np.unique(image), loc="lower center", ncol=5, fontsize=7)
+    save(fig, path)

@@ -1,0 +1,169 @@
+"""Embedded workspace simulator: procedural apartments, a semantic ray-caster, robot motion.
+
+``load(name)`` gives one of the five presets that stand in for the paper's HM3D scenes;
+``generate(seed, nx, ny)`` makes new apartments the same way. Anything offering the
+``Workspace`` methods (render, step, is_free, sample_free_poses, boxes, camera) can replace it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from egoloc.workspace.layout import CEILING_Z, FLOOR, CEIL, build_apartment
+from egoloc.workspace.motion import (ROBOT_HEIGHT, ROBOT_RADIUS, STEP_M, MotionNoise, drive,
+                                     free_raster, point_free, points_free, wrap_angle)
+from egoloc.workspace.noise import SegmentationNoise
+from egoloc.workspace.render import Camera, render_view, render_views, shade
+
+# name -> (cells along x, cells along y, layout seed). 12 heading bins per cell give the
+# paper's class counts 576, 648, 720, 336, 576.
+PRESETS = {
+    "ws800": (8, 6, 800),
+    "ws801": (9, 6, 801),
+    "ws802": (10, 6, 802),
+    "ws806": (7, 4, 806),
+    "ws808": (4, 12, 808),
+}
+RASTER_M = 0.05   # m, resolution of the free-space raster
+
+
+class Workspace:
+    """A closed box world with a camera and a disc robot.
+
+    boxes: (n, 7) float64 rows (x0, y0, z0, x1, y1, z1, label), metres.
+    """
+
+    def __init__(self, boxes, name="custom", rooms=(), camera=Camera(),
+                 motion_noise=MotionNoise()):
+        self.boxes = np.ascontiguousarray(boxes, dtype=np.float64)
+        if self.boxes.ndim != 2 or self.boxes.shape[1] != 7:
+            raise ValueError(f"boxes must be (n, 7), got {self.boxes.shape}")
+        self.name = name
+        self.rooms = list(rooms)
+        self.camera = camera
+        self.motion_noise = motion_noise
+        lab = self.boxes[:, 6]
+        self.floors = np.ascontiguousarray(self.boxes[lab == FLOOR][:, [0, 1, 3, 4]])
+        blocking = (lab != FLOOR) & (lab != CEIL) & (self.boxes[:, 2] < ROBOT_HEIGHT)
+        self.obstacles = np.ascontiguousarray(self.boxes[blocking][:, [0, 1, 3, 4]])
+        self.extent = (self.boxes[:, 0].min(), self.boxes[:, 1].min(),
+                       self.boxes[:, 3].max(), self.boxes[:, 4].max())
+        x0, y0, x1, y1 = self.extent
+        self.raster_origin = (x0, y0)
+        self.raster_res = RASTER_M
+        self.free_map = free_raster(x0, y0, int(np.ceil((x1 - x0) / RASTER_M)),
+                                    int(np.ceil((y1 - y0) / RASTER_M)), RASTER_M,
+                                    self.floors, self.obstacles, ROBOT_RADIUS)
+        self._occ_z = (0.0, CEILING_Z)
+
+    def __repr__(self):
+        return f"Workspace({self.name!r}, {len(self.boxes)} boxes, extent={self.extent})"
+
+    def is_free(self, x, y):
+        """Robot centre free (exact test against the boxes); scalar or array input."""
+        if np.ndim(x) == 0:
+            return bool(point_free(float(x), float(y), self.floors, self.obstacles, ROBOT_RADIUS))
+        xs = np.ascontiguousarray(x, dtype=np.float64).ravel()
+        ys = np.ascontiguousarray(y, dtype=np.float64).ravel()
+        return points_free(xs, ys, self.floors, self.obstacles, ROBOT_RADIUS).reshape(np.shape(x))
+
+    def sample_free_poses(self, n, rng):
+        """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi)."""
+        x0, y0, x1, y1 = self.extent
+        out = np.empty((0, 3))
+        while len(out) < n:
+            m = 2 * (n - len(out)) + 16
+            xy = rng.uniform((x0, y0), (x1, y1), size=(m, 2))
+            th = rng.uniform(0, 2 * np.pi, size=m)
+            ok = self.is_free(xy[:, 0], xy[:, 1])
+            out = np.vstack([out, np.column_stack([xy[ok], th[ok]])])
+        return out[:n]
+
+    def _render(self, x, y, theta, want_depth):
+        cam = self.camera
+        labels = np.empty((cam.height, cam.width), np.uint8)
+        depth = np.empty((cam.height, cam.width) if want_depth else (1, 1), np.float32)
+        render_view(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
+                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, depth,
+                    want_depth)
+        return labels, depth
+
+    def render(self, x, y, theta):
+        """Clean semantic view (H, W) uint8 of the pose; theta in radians."""
+        return self._render(x, y, theta, False)[0]
+
+    def render_many(self, poses):
+        """Clean semantic views (n, H, W) uint8 of (n, 3) poses, rendered in parallel."""
+        cam = self.camera
+        poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
+        return render_views(self.boxes, poses, cam.width, cam.height, cam.focal, cam.eye_z,
+                            self._occ_z[0], self._occ_z[1])
+
+    def render_rgb(self, x, y, theta):
+        """Picture for people (H, W, 3) uint8: label colours shaded by distance."""
+        return shade(*self._render(x, y, theta, True))
+
+    def step(self, pose, action, rng=None):
+        """Execute action (r deg, f m) from pose (x, y, theta) with actuation noise from ``rng``
+        (none when rng is None). Returns (new_pose, info) where info holds the executed
+        'rotation' (rad) and 'forward' (m) for the particle filter, and 'collided'."""
+        r_deg, f_m = float(action[0]), float(action[1])
+        if f_m < 0:
+            raise ValueError(f"forward distance must be >= 0 m, got {f_m}")
+        mn = self.motion_noise
+        if rng is not None:
+            r_deg += rng.normal(0.0, mn.rot_abs_deg + mn.rot_rel * abs(r_deg))
+            if f_m > 0:
+                f_m = max(0.0, f_m + rng.normal(0.0, mn.fwd_abs_m + mn.fwd_rel * f_m))
+        theta = float(wrap_angle(pose[2] + np.radians(r_deg)))
+        x, y, done = drive(float(pose[0]), float(pose[1]), theta, f_m, self.floors,
+                           self.obstacles, ROBOT_RADIUS, STEP_M)
+        info = {"rotation": float(np.radians(r_deg)), "forward": float(done),
+                "collided": bool(done < f_m - 1e-9)}
+        return np.array([x, y, theta]), info
+
+
+def generate(seed, nx=8, ny=6, cell_m=2.0, name=None):
+    """A new random apartment of ``nx`` x ``ny`` cells of ``cell_m`` metres; same seed and
+    size give identical geometry."""
+    if nx < 3 or ny < 3:
+        raise ValueError(f"an apartment needs at least 3 x 3 cells, got {nx} x {ny}")
+    boxes, rooms, furniture = build_apartment(nx, ny, seed, cell_m)
+    ws = Workspace(boxes, name or f"gen{seed}", rooms)
+    # drop furniture (largest first) from any grid cell left without free space
+    dead = _dead_cells(ws, cell_m)
+    if dead:
+        keep = np.ones(len(boxes), bool)
+        for cx, cy in dead:
+            cell = (cx * cell_m, cy * cell_m, (cx + 1) * cell_m, (cy + 1) * cell_m)
+            hits = [i for i in furniture if keep[i] and boxes[i, 0] < cell[2] and
+                    cell[0] < boxes[i, 3] and boxes[i, 1] < cell[3] and cell[1] < boxes[i, 4]]
+            hits.sort(key=lambda i: -(boxes[i, 3] - boxes[i, 0]) * (boxes[i, 4] - boxes[i, 1]))
+            for i in hits:
+                keep[i] = False
+                if not _dead_cells(Workspace(boxes[keep], ws.name, rooms), cell_m,
+                                   only=[(cx, cy)]):
+                    break
+        ws = Workspace(boxes[keep], ws.name, rooms)
+    return ws
+
+
+def _dead_cells(ws, cell_m, only=None):
+    """Grid cells (ix, iy) with no free raster cell inside."""
+    x0, y0, x1, y1 = ws.extent
+    per = int(round(cell_m / ws.raster_res))
+    nx, ny = int(round((x1 - x0) / cell_m)), int(round((y1 - y0) / cell_m))
+    cells = only or [(i, j) for j in range(ny) for i in range(nx)]
+    return [(i, j) for i, j in cells
+            if not ws.free_map[j * per:(j + 1) * per, i * per:(i + 1) * per].any()]
+
+
+def load(name):
+    """One of the preset workspaces ``ws800 ws801 ws802 ws806 ws808``."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown workspace {name!r}; presets are {', '.join(PRESETS)}")
+    nx, ny, seed = PRESETS[name]
+    return generate(seed, nx, ny, name=name)
+
+
+__all__ = ["Workspace", "Camera", "MotionNoise", "SegmentationNoise", "PRESETS", "load",
+           "generate"]

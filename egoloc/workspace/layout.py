@@ -1,0 +1,355 @@
+"""Procedural apartments made of labelled axis-aligned boxes.
+
+An apartment is a rectangle of ``nx x ny`` grid cells (2 m each by default) with a bare
+corridor along its long axis and a strip of rooms on each side: a living room facing a TV, a
+kitchen with a refrigerator, a bathroom, and several near-identical bedrooms (real homes repeat
+themselves). Every room opens onto the corridor through a doorway with a frame and an open door
+leaf; walls have real thickness (0.2 m outside, 0.1 m inside).
+
+Boxes are rows ``(x0, y0, z0, x1, y1, z1, label)`` in metres, label ids from ``egoloc.LABELS``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from egoloc import LABEL_ID
+
+WALL, FLOOR, CEIL = LABEL_ID["wall"], LABEL_ID["floor"], LABEL_ID["ceiling"]
+BED, DOOR, TABLE, SOFA = LABEL_ID["bed"], LABEL_ID["door"], LABEL_ID["table"], LABEL_ID["sofa"]
+FRIDGE, TV, OTHER = LABEL_ID["refrigerator"], LABEL_ID["tv"], LABEL_ID["other"]
+
+CEILING_Z = 2.5      # m, underside of the ceiling
+EXT_WALL = 0.2       # m, exterior wall thickness
+INT_WALL = 0.1       # m, interior wall thickness
+DOOR_W = 0.9         # m, doorway width
+DOOR_H = 2.0         # m, doorway height (frame top above)
+GAP = 0.01           # m, clearance between furniture and walls (avoids coplanar faces)
+
+
+@dataclass
+class Room:
+    """A room: its kind and interior rectangle (x0, y0, x1, y1) in metres."""
+    kind: str
+    rect: tuple
+    doors: list = field(default_factory=list)   # clearance rectangles kept free of furniture
+
+
+class _Builder:
+    """Accumulates boxes and the furniture footprints used for overlap checks."""
+
+    def __init__(self, rng):
+        self.rng = rng
+        self.boxes = []
+        self.furniture = []          # indices into boxes of removable furniture
+
+    def add(self, x0, y0, z0, x1, y1, z1, label, furniture=False):
+        self.boxes.append((min(x0, x1), min(y0, y1), z0, max(x0, x1), max(y0, y1), z1, label))
+        if furniture:
+            self.furniture.append(len(self.boxes) - 1)
+        return len(self.boxes) - 1
+
+    def blocked(self, rect, room, tall_only=False, margin=0.05):
+        """True when ``rect`` overlaps placed furniture (inflated by margin) or a door zone."""
+        x0, y0, x1, y1 = rect
+        for i in self.furniture:
+            b = self.boxes[i]
+            if tall_only and b[5] < 1.2:
+                continue
+            if x0 < b[3] + margin and b[0] - margin < x1 and y0 < b[4] + margin and b[1] - margin < y1:
+                return True
+        if not tall_only:
+            for d in room.doors:
+                if x0 < d[2] and d[0] < x1 and y0 < d[3] and d[1] < y1:
+                    return True
+        return False
+
+
+def _wall_rect(room, side, along0, length, depth):
+    """Rectangle of ``length`` x ``depth`` against ``side`` of a room, ``along0`` from its start."""
+    x0, y0, x1, y1 = room.rect
+    if side == "S":
+        return (x0 + along0, y0 + GAP, x0 + along0 + length, y0 + GAP + depth)
+    if side == "N":
+        return (x0 + along0, y1 - GAP - depth, x0 + along0 + length, y1 - GAP)
+    if side == "W":
+        return (x0 + GAP, y0 + along0, x0 + GAP + depth, y0 + along0 + length)
+    return (x1 - GAP - depth, y0 + along0, x1 - GAP, y0 + along0 + length)
+
+
+def _side_length(room, side):
+    x0, y0, x1, y1 = room.rect
+    return (x1 - x0) if side in "SN" else (y1 - y0)
+
+
+OPPOSITE = {"S": "N", "N": "S", "W": "E", "E": "W"}
+
+
+def _against_wall(b, room, side, length, depth, z0, z1, label, tries=12, along=None,
+                  tall_only=False):
+    """Place a box against a wall of the room; returns its rectangle or None."""
+    span = _side_length(room, side) - length - 2 * GAP
+    if span < 0:
+        return None
+    for _ in range(tries if along is None else 1):
+        a = GAP + (b.rng.uniform(0, span) if along is None else min(max(along, 0), span))
+        rect = _wall_rect(room, side, a, length, depth)
+        if not b.blocked(rect, room, tall_only=tall_only):
+            b.add(rect[0], rect[1], z0, rect[2], rect[3], z1, label, furniture=True)
+            return rect
+    return None
+
+
+def _free_standing(b, room, w, d, z1, label, center=None, tries=12):
+    """Place a free-standing box (e.g. a table) inside the room, 0.6 m from its walls."""
+    x0, y0, x1, y1 = room.rect
+    for _ in range(tries):
+        if center is None:
+            if x1 - x0 - w < 1.2 or y1 - y0 - d < 1.2:
+                return None
+            cx = b.rng.uniform(x0 + 0.6 + w / 2, x1 - 0.6 - w / 2)
+            cy = b.rng.uniform(y0 + 0.6 + d / 2, y1 - 0.6 - d / 2)
+        else:
+            cx, cy = center
+        rect = (cx - w / 2, cy - d / 2, cx + w / 2, cy + d / 2)
+        if not b.blocked(rect, room):
+            b.add(rect[0], rect[1], 0.0, rect[2], rect[3], z1, label, furniture=True)
+            return rect
+        if center is not None:
+            return None
+    return None
+
+
+def _wall_decor(b, room, sides, width, z0, z1, label, depth=0.03):
+    """A thin item on a wall (window, picture, closet door) clear of tall furniture."""
+    for side in b.rng.permutation(list(sides)):
+        if _against_wall(b, room, side, width, depth, z0, z1, label, tries=6,
+                         tall_only=True) is not None:
+            return True
+    return False
+
+
+def _bedroom(b, room, ext_sides):
+    double = b.rng.random() < 0.6
+    bw = 1.5 if double else 0.9
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        rect = _against_wall(b, room, side, bw, 2.0, 0.0, 0.55, BED)
+        if rect is None:
+            continue
+        # nightstands beside the head of the bed
+        for off in (-0.5, bw + 0.05):
+            a = (rect[0] - room.rect[0] if side in "SN" else rect[1] - room.rect[1]) + off
+            _against_wall(b, room, side, 0.45, 0.4, 0.0, 0.55, OTHER, along=a - GAP)
+        _wall_decor(b, room, side, 0.8, 1.2, 1.7, OTHER)   # picture above the bed
+        break
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        if _against_wall(b, room, side, 1.2, 0.6, 0.0, 2.0, OTHER) is not None:
+            break                                              # wardrobe
+    if b.rng.random() < 0.5:
+        for side in b.rng.permutation(["S", "N", "W", "E"]):
+            desk = _against_wall(b, room, side, 1.1, 0.6, 0.0, 0.75, TABLE)
+            if desk is not None:
+                break
+    if b.rng.random() < 0.6:
+        _wall_decor(b, room, ["S", "N", "W", "E"], 0.8, 0.0, DOOR_H, DOOR)  # closet door
+    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.6), 0.9, 2.1, OTHER)  # window
+
+
+def _living(b, room, ext_sides):
+    sides = ["S", "N"] if _side_length(room, "S") >= _side_length(room, "W") else ["W", "E"]
+    for side in b.rng.permutation(sides + [s for s in "SNWE" if s not in sides]):
+        sofa = _against_wall(b, room, side, 2.0, 0.9, 0.0, 0.85, SOFA)
+        if sofa is None:
+            continue
+        a = (sofa[0] - room.rect[0] if side in "SN" else sofa[1] - room.rect[1]) + 0.3
+        opp = OPPOSITE[side]
+        stand = _against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER, along=a)
+        if stand is not None:
+            tv = _wall_rect(room, opp, (stand[0] - room.rect[0] if opp in "SN"
+                                        else stand[1] - room.rect[1]) + 0.1, 1.2, 0.08)
+            b.add(tv[0], tv[1], 0.6, tv[2], tv[3], 1.3, TV)
+        cx, cy = (sofa[0] + sofa[2]) / 2, (sofa[1] + sofa[3]) / 2
+        nx, ny = {"S": (0, 1), "N": (0, -1), "W": (1, 0), "E": (-1, 0)}[side]
+        w, d = (1.1, 0.6) if side in "SN" else (0.6, 1.1)
+        _free_standing(b, room, w, d, 0.45, TABLE, center=(cx + nx * 1.05, cy + ny * 1.05))
+        break
+    for _ in range(2):
+        for side in b.rng.permutation(["S", "N", "W", "E"]):
+            if _against_wall(b, room, side, 1.0, 0.4, 0.0, 1.8, OTHER) is not None:
+                break                                          # bookshelf
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        if _against_wall(b, room, side, 0.4, 0.4, 0.0, 1.0, OTHER) is not None:
+            break                                              # plant
+    _wall_decor(b, room, ["S", "N", "W", "E"], 1.0, 1.2, 1.8, OTHER)      # picture
+    _wall_decor(b, room, ext_sides, b.rng.uniform(1.4, 2.2), 0.5, 2.2, OTHER)
+
+
+def _kitchen(b, room, ext_sides):
+    fridge = None
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        length = min(_side_length(room, side) - 1.0, b.rng.uniform(1.8, 2.8))
+        counter = _against_wall(b, room, side, length, 0.6, 0.0, 0.9, OTHER)
+        if counter is None:
+            continue
+        a = (counter[0] - room.rect[0] if side in "SN" else counter[1] - room.rect[1])
+        upper = _wall_rect(room, side, a, length, 0.35)
+        b.add(upper[0], upper[1], 1.5, upper[2], upper[3], 2.2, OTHER)
+        for along in (a + length + 0.05, a - 0.75):     # refrigerator beside the counter
+            if 0 <= along <= _side_length(room, side) - 0.7:
+                fridge = fridge or _against_wall(b, room, side, 0.7, 0.7, 0.0, 1.8, FRIDGE,
+                                                 along=along)
+        break
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        fridge = fridge or _against_wall(b, room, side, 0.7, 0.7, 0.0, 1.8, FRIDGE)
+    table = _free_standing(b, room, 1.3, 0.8, 0.75, TABLE)
+    if table is not None:
+        cx, cy = (table[0] + table[2]) / 2, (table[1] + table[3]) / 2
+        for dx, dy in ((-0.35, -0.7), (0.35, -0.7), (-0.35, 0.7), (0.35, 0.7)):
+            _free_standing(b, room, 0.42, 0.42, 0.9, OTHER, center=(cx + dx, cy + dy))  # chairs
+    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.4), 1.0, 2.1, OTHER)
+
+
+def _bathroom(b, room, ext_sides):
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        if _against_wall(b, room, side, 1.6, 0.7, 0.0, 0.55, OTHER) is not None:
+            break                                              # bathtub
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        if _against_wall(b, room, side, 0.6, 0.45, 0.0, 0.85, OTHER) is not None:
+            _wall_decor(b, room, side, 0.5, 1.2, 1.8, OTHER)   # mirror
+            break
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        if _against_wall(b, room, side, 0.4, 0.6, 0.0, 0.4, OTHER) is not None:
+            break                                              # toilet
+
+
+def _study(b, room, ext_sides):
+    for side in b.rng.permutation(["S", "N", "W", "E"]):
+        desk = _against_wall(b, room, side, 1.4, 0.7, 0.0, 0.75, TABLE)
+        if desk is not None:
+            cx, cy = (desk[0] + desk[2]) / 2, (desk[1] + desk[3]) / 2
+            nx, ny = {"S": (0, 1), "N": (0, -1), "W": (1, 0), "E": (-1, 0)}[side]
+            _free_standing(b, room, 0.45, 0.45, 0.9, OTHER, center=(cx + nx * 0.7, cy + ny * 0.7))
+            break
+    for _ in range(2):
+        for side in b.rng.permutation(["S", "N", "W", "E"]):
+            if _against_wall(b, room, side, 0.9, 0.35, 0.0, 2.0, OTHER) is not None:
+                break                                          # bookshelf
+    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.4), 0.9, 2.1, OTHER)
+
+
+def _corridor(b, room):
+    for _ in range(int(b.rng.integers(1, 3))):
+        _wall_decor(b, room, ["S", "N"], 0.7, 1.3, 1.8, OTHER)    # pictures
+    if b.rng.random() < 0.7:
+        _against_wall(b, room, b.rng.choice(["S", "N"]), 0.9, 0.35, 0.0, 1.0, OTHER)
+
+
+FURNISH = {"bedroom": _bedroom, "living": _living, "kitchen": _kitchen, "bathroom": _bathroom,
+           "study": _study}
+
+
+def _split_strip(rng, length, kinds):
+    """Widths (m) of rooms along a strip of ``length`` m, one per kind, randomised around
+    each kind's preferred size and scaled to fill the strip exactly."""
+    pref = {"living": 5.5, "kitchen": 3.6, "bedroom": 3.4, "bathroom": 2.4, "study": 3.0}
+    w = np.array([pref[k] * rng.uniform(0.85, 1.15) for k in kinds])
+    w *= length / w.sum()
+    return np.round(w, 2)
+
+
+def _plan_rooms(rng, length):
+    """Room kinds of the two strips along a corridor of ``length`` m: the living room and
+    the kitchen on one side, a bathroom and bedrooms (and a study in big flats) on both."""
+    n_a = max(2, int(round(length / 4.4)))
+    n_b = max(2, int(round(length / 3.4)))
+    extra = ["bedroom", "bedroom", "study", "bedroom", "bathroom", "bedroom"]
+    side_a = ["living", "kitchen"] + [extra[i % len(extra)] for i in range(n_a - 2)]
+    side_b = ["bathroom"] + ["bedroom"] * (n_b - 1)
+    rng.shuffle(side_a)
+    rng.shuffle(side_b)
+    return side_a, side_b
+
+
+def build_apartment(nx, ny, seed, cell_m=2.0):
+    """Boxes ``(n, 7)`` and rooms of an apartment of ``nx`` x ``ny`` grid cells."""
+    rng = np.random.default_rng(seed)
+    transpose = ny > nx
+    if transpose:
+        nx, ny = ny, nx
+    W, D = nx * cell_m, ny * cell_m
+    b = _Builder(rng)
+    b.add(0, 0, -0.1, W, D, 0.0, FLOOR)
+    b.add(0, 0, CEILING_Z, W, D, CEILING_Z + 0.1, CEIL)
+    for r in ((0, 0, W, EXT_WALL), (0, D - EXT_WALL, W, D), (0, 0, EXT_WALL, D),
+              (W - EXT_WALL, 0, W, D)):
+        b.add(r[0], r[1], 0.0, r[2], r[3], CEILING_Z, WALL)
+
+    inner = D - 2 * EXT_WALL
+    cw = round(float(rng.uniform(1.2, 1.6)), 1)
+    south_depth = round(float((inner - cw - 2 * INT_WALL) * rng.uniform(0.45, 0.58)), 2)
+    yc0 = EXT_WALL + south_depth + INT_WALL          # corridor south face
+    yc1 = yc0 + cw                                   # corridor north face
+    corridor = Room("corridor", (EXT_WALL, yc0, W - EXT_WALL, yc1))
+    south_kinds, north_kinds = _plan_rooms(rng, W - 2 * EXT_WALL)
+    if rng.random() < 0.5:
+        south_kinds, north_kinds = north_kinds, south_kinds
+    rooms = [corridor]
+    gaps = {"S": [], "N": []}     # doorway x-intervals in the corridor's south / north wall
+    for strip, kinds in (("S", south_kinds), ("N", north_kinds)):
+        ys = (EXT_WALL, yc0 - INT_WALL) if strip == "S" else (yc1 + INT_WALL, D - EXT_WALL)
+        widths = _split_strip(rng, W - 2 * EXT_WALL + INT_WALL, kinds)
+        x = EXT_WALL
+        for i, (kind, w) in enumerate(zip(kinds, widths)):
+            x_end = W - EXT_WALL if i == len(kinds) - 1 else x + w - INT_WALL
+            room = Room(kind, (x, ys[0], x_end, ys[1]))
+            if i < len(kinds) - 1:
+                b.add(x_end, ys[0], 0.0, x_end + INT_WALL, ys[1], CEILING_Z, WALL)
+            opening = 1.5 if kind == "living" else DOOR_W
+            gx = x + 0.3 + rng.uniform(0, max(x_end - x - opening - 0.6, 0))
+            gaps[strip].append((gx, gx + opening, kind != "living"))
+            face = ys[1] if strip == "S" else ys[0]
+            inward = -1 if strip == "S" else 1
+            # keep a 1.1 m deep zone inside the room in front of the doorway free
+            room.doors.append((gx - 0.1, min(face, face + inward * 1.1),
+                               gx + opening + 0.1, max(face, face + inward * 1.1)))
+            rooms.append(room)
+            x = x_end + INT_WALL
+    for strip, (wy0, wy1) in (("S", (yc0 - INT_WALL, yc0)), ("N", (yc1, yc1 + INT_WALL))):
+        x = EXT_WALL
+        for gx0, gx1, has_leaf in sorted(gaps[strip]):
+            b.add(x, wy0, 0.0, gx0, wy1, CEILING_Z, WALL)
+            b.add(gx0, wy0, DOOR_H + 0.1, gx1, wy1, CEILING_Z, WALL)          # lintel
+            b.add(gx0, wy0 - 0.02, DOOR_H, gx1, wy1 + 0.02, DOOR_H + 0.1, DOOR)  # frame top
+            for jx in (gx0, gx1 - 0.05):                                        # jambs
+                b.add(jx, wy0 - 0.02, 0.0, jx + 0.05, wy1 + 0.02, DOOR_H, DOOR)
+            if has_leaf:                       # open leaf, perpendicular, inside the room
+                hinge = gx0 + 0.05 if rng.random() < 0.5 else gx1 - 0.09
+                if strip == "S":
+                    b.add(hinge, wy0 - 0.02 - 0.8, 0.0, hinge + 0.04, wy0 - 0.02, DOOR_H, DOOR)
+                else:
+                    b.add(hinge, wy1 + 0.02, 0.0, hinge + 0.04, wy1 + 0.02 + 0.8, DOOR_H, DOOR)
+            x = gx1
+        b.add(x, wy0, 0.0, W - EXT_WALL, wy1, CEILING_Z, WALL)
+    # entrance: a closed door on the exterior wall at one end of the corridor
+    ex = EXT_WALL + GAP if rng.random() < 0.5 else W - EXT_WALL - GAP - 0.03
+    ey = yc0 + (cw - DOOR_W) / 2
+    b.add(ex, ey, 0.0, ex + 0.03, ey + DOOR_W, DOOR_H, DOOR)
+    corridor.doors.append((ex - 0.9, ey - 0.1, ex + 0.9, ey + DOOR_W + 0.1))
+
+    for room in rooms[1:]:
+        ext_sides = [s for s, hit in (("S", room.rect[1] <= EXT_WALL + 1e-6),
+                                      ("N", room.rect[3] >= D - EXT_WALL - 1e-6),
+                                      ("W", room.rect[0] <= EXT_WALL + 1e-6),
+                                      ("E", room.rect[2] >= W - EXT_WALL - 1e-6)) if hit]
+        FURNISH[room.kind](b, room, ext_sides)
+    _corridor(b, corridor)
+
+    boxes = np.array(b.boxes, dtype=np.float64)
+    furniture = np.array(b.furniture, dtype=np.int64)
+    if transpose:
+        boxes = boxes[:, [1, 0, 2, 4, 3, 5, 6]]
+        for room in rooms:
+            r = room.rect
+            room.rect = (r[1], r[0], r[3], r[2])
+    return boxes, rooms, furniture
