@@ -87,3 +87,18 @@ def view_figure(image, path, title="", legend=True):
     if legend and image.ndim == 2:
         label_legend(fig, np.unique(image), loc="lower center", ncol=5, fontsize=7)
     save(fig, path)
+
+
+def views_figure(images, titles, path, title=""):
+    """Save several views side by side (label images colour-coded) with one legend."""
+    fig, axes = plt.subplots(1, len(images), figsize=(3.2 * len(images), 3.8))
+    present = set()
+    for ax, img, t in zip(np.atleast_1d(axes), images, titles):
+        ax.imshow(colorize(img) if img.ndim == 2 else img, interpolation="nearest")
+        ax.set_title(t, fontsize=8)
+        ax.set_axis_off()
+        if img.ndim == 2:
+            present |= set(np.unique(img).tolist())
+    fig.suptitle(title, fontsize=9)
+    label_legend(fig, sorted(present), loc="lower center", ncol=10, fontsize=7)
+    save(fig, path)

@@ -39,18 +39,19 @@ class SegmentationNoise:
     """Seeded segmentation-noise model; call it on a (H, W) uint8 label view.
 
     level: error strength, 0 = clean, 1 = calibrated PSPNet-like default.
-    At level 1: a region is relabelled with probability p_swap, a region under small_px
-    pixels is missed with probability p_miss, boundaries move by up to ~warp_px pixels, and
-    on average n_blobs spurious blobs appear.
+    At level 1: a region is relabelled with probability p_swap (times big_px / area for
+    regions over big_px pixels: large surfaces are rarely mistaken whole), a region under
+    small_px pixels is missed with probability p_miss, boundaries move by about warp_px
+    pixels (standard deviation), and on average n_blobs spurious blobs appear.
     """
 
-    def __init__(self, level=1.0, seed=0, p_swap=0.22, p_miss=0.35, small_px=1500,
-                 warp_px=6.0, jitter_px=1.5, n_blobs=1.5):
+    def __init__(self, level=1.0, seed=0, p_swap=0.35, p_miss=0.3, small_px=1500,
+                 big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=2.0):
         if not np.isfinite(level) or level < 0:
             raise ValueError(f"noise level must be a finite number >= 0, got {level}")
         self.level = float(level)
         self.seed = seed
-        self.p_swap, self.p_miss, self.small_px = p_swap, p_miss, small_px
+        self.p_swap, self.p_miss, self.small_px, self.big_px = p_swap, p_miss, small_px, big_px
         self.warp_px, self.jitter_px, self.n_blobs = warp_px, jitter_px, n_blobs
         self._rng = np.random.default_rng(seed)
 
@@ -75,15 +76,18 @@ class SegmentationNoise:
                 (labels == lab).astype(np.uint8), connectivity=8)
             for k in range(1, n):
                 u = rng.random()
-                area = stats[k, cv2.CC_STAT_AREA]
+                x, y, w, h, area = stats[k]
                 if area < self.small_px and u < p_miss:
-                    mask = comp == k
+                    # a 2 px margin around the region's bounding box holds its ring
+                    y0, y1 = max(y - 2, 0), min(y + h + 2, labels.shape[0])
+                    x0, x1 = max(x - 2, 0), min(x + w + 2, labels.shape[1])
+                    mask = comp[y0:y1, x0:x1] == k
                     ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask
-                    around = labels[ring]
+                    around = labels[y0:y1, x0:x1][ring]
                     if around.size:
-                        out[mask] = np.bincount(around, minlength=len(LABELS)).argmax()
-                elif u < p_swap:
-                    out[comp == k] = rng.choice(CONFUSION[int(lab)])
+                        out[y0:y1, x0:x1][mask] = np.bincount(around, minlength=len(LABELS)).argmax()
+                elif u < p_swap * min(1.0, self.big_px / area):
+                    out[y:y + h, x:x + w][comp[y:y + h, x:x + w] == k] = rng.choice(CONFUSION[int(lab)])
         return out
 
     @staticmethod

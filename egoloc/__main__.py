@@ -1,0 +1,5 @@
+import sys
+
+from egoloc.cli import main
+
+sys.exit(main())

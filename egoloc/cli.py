@@ -1,0 +1,110 @@
+"""Command line: ``egoloc <command> ...`` (also ``python -m egoloc``)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one line, exit status 2."""
+
+
+def _workspace(name):
+    from egoloc import workspace
+    try:
+        return workspace.load(name)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def cmd_workspace_show(args):
+    from egoloc import viz
+    ws = _workspace(args.name)
+    viz.map_figure(ws, args.output)
+    print(f"wrote {args.output}")
+
+
+def cmd_render(args):
+    from egoloc import viz
+    from egoloc.workspace import SegmentationNoise
+    ws = _workspace(args.name)
+    x, y, deg = args.pose
+    if not ws.is_free(x, y):
+        x0, y0, x1, y1 = ws.extent
+        raise UsageError(f"pose ({x}, {y}) is not in free space of {ws.name} (the robot, radius "
+                         f"0.1 m, must fit on the floor inside x {x0:g}..{x1:g}, y {y0:g}..{y1:g} "
+                         f"m, clear of walls and furniture; see `egoloc workspace show`)")
+    if args.noise < 0 or not np.isfinite(args.noise):
+        raise UsageError(f"--noise must be a level >= 0 (0 = clean, 1 = PSPNet-like), got {args.noise}")
+    theta = np.radians(deg)
+    if args.rgb:
+        image = ws.render_rgb(x, y, theta)
+    else:
+        image = SegmentationNoise(args.noise, seed=args.seed)(ws.render(x, y, theta))
+    title = f"{ws.name} pose ({x:g}, {y:g}, {deg:g} deg)" + (f", noise {args.noise:g}" if args.noise else "")
+    viz.view_figure(image, args.output, title=title)
+    print(f"wrote {args.output}")
+
+
+def cmd_demo(args):
+    """Maps of the five presets and a few clean / perceived views of each."""
+    import os
+
+    from egoloc import viz, workspace
+    from egoloc.workspace import SegmentationNoise
+    os.makedirs(args.output, exist_ok=True)
+    for name in workspace.PRESETS:
+        ws = workspace.load(name)
+        poses = ws.sample_free_poses(3, np.random.default_rng(args.seed))
+        viz.map_figure(ws, os.path.join(args.output, f"{name}_map.png"), poses)
+        noise = SegmentationNoise(seed=args.seed)
+        for i, p in enumerate(poses):
+            clean = ws.render(*p)
+            viz.views_figure([ws.render_rgb(*p), clean, noise(clean)],
+                             ["rgb (for people)", "clean labels", "perceived (default noise)"],
+                             os.path.join(args.output, f"{name}_view{i}.png"),
+                             title=f"{name} pose ({p[0]:.2f}, {p[1]:.2f}, {np.degrees(p[2]):.0f} deg)")
+        print(f"{name}: {len(ws.boxes)} boxes, map and {len(poses)} views in {args.output}/")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="egoloc", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    ws = sub.add_parser("workspace", help="inspect workspaces")
+    ws_sub = ws.add_subparsers(dest="what", required=True)
+    show = ws_sub.add_parser("show", help="bird's-eye map with the 2 m grid")
+    show.add_argument("name")
+    show.add_argument("-o", "--output", default="map.png")
+    show.set_defaults(func=cmd_workspace_show)
+
+    r = sub.add_parser("render", help="render the semantic view of a pose")
+    r.add_argument("name")
+    r.add_argument("--pose", nargs=3, type=float, required=True, metavar=("X", "Y", "DEG"))
+    r.add_argument("-o", "--output", default="view.png")
+    r.add_argument("--noise", type=float, default=0.0, help="segmentation noise level (1 = default)")
+    r.add_argument("--rgb", action="store_true", help="shaded colour picture instead of labels")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("demo", help="maps and views of the five presets")
+    d.add_argument("-o", "--output", default="runs/demo")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except UsageError as e:
+        print(f"egoloc {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
