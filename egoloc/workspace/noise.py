@@ -13,8 +13,11 @@ Level 1.0 is the calibrated default: pixel accuracy 0.78-0.82 over random views 
 """
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
+from numba import njit
 
 from egoloc import LABEL_ID, LABELS
 
@@ -33,6 +36,89 @@ CONFUSION = {
     _L["other"]: (_L["table"], _L["wall"], _L["door"], _L["sofa"]),
 }
 SPURIOUS = (_L["other"], _L["wall"], _L["table"], _L["door"])
+
+
+@njit(cache=True)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def label_regions(img):
+    """8-connected regions of equal label, by union-find over the runs of each row.
+
+    Returns comp (H, W) int32 region id per pixel, and per region: label, area (px) and
+    bounding box (u0, v0, u1, v1) inclusive, as (n,) and (n, 4) int64 arrays; regions are
+    numbered in raster order of their first pixel.
+    """
+    h, w = img.shape
+    max_runs = h * w
+    r_row = np.empty(max_runs, np.int64)
+    r_u0 = np.empty(max_runs, np.int64)
+    r_u1 = np.empty(max_runs, np.int64)
+    parent = np.empty(max_runs, np.int64)
+    n_runs = 0
+    prev0 = prev1 = 0                       # runs [prev0, prev1) belong to the previous row
+    for v in range(h):
+        row0 = n_runs
+        u = 0
+        while u < w:
+            lab = img[v, u]
+            e = u
+            while e + 1 < w and img[v, e + 1] == lab:
+                e += 1
+            r_row[n_runs], r_u0[n_runs], r_u1[n_runs] = v, u, e
+            parent[n_runs] = n_runs
+            # join runs of the row above with the same label touching [u - 1, e + 1]
+            for j in range(prev0, prev1):
+                if r_u1[j] < u - 1:
+                    continue
+                if r_u0[j] > e + 1:
+                    break
+                if img[v - 1, r_u0[j]] == lab:
+                    a, b = _find(parent, n_runs), _find(parent, j)
+                    if a != b:
+                        parent[max(a, b)] = min(a, b)
+            n_runs += 1
+            u = e + 1
+        prev0, prev1 = row0, n_runs
+    comp = np.empty((h, w), np.int32)
+    ids = np.full(n_runs, -1, np.int64)
+    n = 0
+    for r in range(n_runs):
+        root = _find(parent, r)
+        if ids[root] < 0:
+            ids[root] = n
+            n += 1
+    label = np.empty(n, np.int64)
+    area = np.zeros(n, np.int64)
+    bbox = np.empty((n, 4), np.int64)
+    bbox[:, 0] = w
+    bbox[:, 1] = h
+    bbox[:, 2] = -1
+    bbox[:, 3] = -1
+    for r in range(n_runs):
+        k = ids[_find(parent, r)]
+        v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
+        comp[v, u0:u1 + 1] = k
+        label[k] = img[v, u0]
+        area[k] += u1 - u0 + 1
+        bbox[k, 0] = min(bbox[k, 0], u0)
+        bbox[k, 1] = min(bbox[k, 1], v)
+        bbox[k, 2] = max(bbox[k, 2], u1)
+        bbox[k, 3] = max(bbox[k, 3], v)
+    return comp, label, area, bbox
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(h, w):
+    """Pixel coordinate maps (u, v) as float32 (H, W) arrays, for cv2.remap."""
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    u.flags.writeable = v.flags.writeable = False
+    return u, v
 
 
 class SegmentationNoise:
@@ -71,36 +157,33 @@ class SegmentationNoise:
     def _regions(self, labels, rng, p_swap, p_miss):
         out = labels.copy()
         kernel = np.ones((5, 5), np.uint8)
-        for lab in np.unique(labels):
-            n, comp, stats, _ = cv2.connectedComponentsWithStats(
-                (labels == lab).astype(np.uint8), connectivity=8)
-            for k in range(1, n):
-                u = rng.random()
-                x, y, w, h, area = stats[k]
-                if area < self.small_px and u < p_miss:
-                    # a 2 px margin around the region's bounding box holds its ring
-                    y0, y1 = max(y - 2, 0), min(y + h + 2, labels.shape[0])
-                    x0, x1 = max(x - 2, 0), min(x + w + 2, labels.shape[1])
-                    mask = comp[y0:y1, x0:x1] == k
-                    ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask
-                    around = labels[y0:y1, x0:x1][ring]
-                    if around.size:
-                        out[y0:y1, x0:x1][mask] = np.bincount(around, minlength=len(LABELS)).argmax()
-                elif u < p_swap * min(1.0, self.big_px / area):
-                    out[y:y + h, x:x + w][comp[y:y + h, x:x + w] == k] = rng.choice(CONFUSION[int(lab)])
+        comp, region_label, area, bbox = label_regions(labels)
+        for k in range(len(area)):
+            u = rng.random()
+            lab = int(region_label[k])
+            x0, y0 = max(bbox[k, 0] - 2, 0), max(bbox[k, 1] - 2, 0)   # 2 px margin holds
+            x1, y1 = bbox[k, 2] + 3, bbox[k, 3] + 3                   # the region's ring
+            if area[k] < self.small_px and u < p_miss:
+                mask = comp[y0:y1, x0:x1] == k
+                ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask
+                around = labels[y0:y1, x0:x1][ring]
+                if around.size:
+                    out[y0:y1, x0:x1][mask] = np.bincount(around, minlength=len(LABELS)).argmax()
+            elif u < p_swap * min(1.0, self.big_px / area[k]):
+                out[y0:y1, x0:x1][comp[y0:y1, x0:x1] == k] = rng.choice(CONFUSION[lab])
         return out
 
     @staticmethod
     def _warp(labels, rng, warp_px, jitter_px):
         h, w = labels.shape
-        grid_u, grid_v = np.meshgrid(np.arange(w, dtype=np.float32),
-                                     np.arange(h, dtype=np.float32))
+        grid_u, grid_v = _pixel_grid(h, w)
+        mid = (w // 4, h // 4)
         fields = []
         for _ in range(2):
             coarse = rng.normal(0.0, warp_px, size=(h // 32 + 2, w // 32 + 2)).astype(np.float32)
-            fine = rng.normal(0.0, jitter_px, size=(h // 4, w // 4)).astype(np.float32)
-            fields.append(cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
-                          + cv2.resize(fine, (w, h), interpolation=cv2.INTER_LINEAR))
+            field = cv2.resize(coarse, mid, interpolation=cv2.INTER_CUBIC)
+            field += rng.normal(0.0, jitter_px, size=(mid[1], mid[0])).astype(np.float32)
+            fields.append(cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR))
         return cv2.remap(labels, grid_u + fields[0], grid_v + fields[1], cv2.INTER_NEAREST,
                          borderMode=cv2.BORDER_REFLECT)
 
