@@ -1,0 +1,209 @@
+"""Datasets of egocentric topological maps: random free poses -> perceived view -> EgoMap.
+
+One ``.npz`` file per (workspace, parameters) under ``data/<ws>/`` (no pickles). Maps are
+stored flat: node feature ids, node pixel boxes and undirected edge pairs, each with an
+offset array per split. Train and test poses are drawn from independent random streams.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from egoloc.scene_graph import N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, parse
+
+FORMAT_VERSION = 1
+SPLITS = ("train", "test")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What a dataset is made of; every field goes into the file name's hash and header."""
+    workspace: str = "ws801"
+    n_train: int = 20_000
+    n_test: int = 2_000
+    seed: int = 0
+    classes: str = "grid"        # grid | kmeans
+    noise_level: float = 1.0     # segmentation noise (1 = calibrated PSPNet-like)
+
+    def __post_init__(self):
+        if self.classes not in ("grid", "kmeans"):
+            raise ValueError(f"classes must be 'grid' or 'kmeans', got {self.classes!r}")
+        if self.n_train < 1 or self.n_test < 1:
+            raise ValueError(f"need at least one train and one test view, got "
+                             f"{self.n_train} / {self.n_test}")
+        if not self.noise_level >= 0:
+            raise ValueError(f"noise_level must be >= 0, got {self.noise_level}")
+
+    @property
+    def filename(self):
+        return (f"{self.classes}-train{self.n_train}-test{self.n_test}-seed{self.seed}"
+                f"-noise{self.noise_level:g}.npz")
+
+
+@dataclass
+class Split:
+    """One split: poses (n, 3), class ids y (n,), and the EgoMaps."""
+    poses: np.ndarray
+    y: np.ndarray
+    maps: list
+
+    def __len__(self):
+        return len(self.y)
+
+
+@dataclass
+class Dataset:
+    config: DatasetConfig
+    places: object
+    train: Split
+    test: Split
+
+
+class DatasetError(Exception):
+    """A dataset file that is truncated, foreign, or from another format version."""
+
+
+def make_places(ws, kind, train_poses, seed):
+    """The place partition of a dataset: the grid, or KMeans fitted on the train poses."""
+    from egoloc.places import GridPlaces, KMeansPlaces
+    if kind == "grid":
+        return GridPlaces(ws)
+    return KMeansPlaces(seed=seed).fit(train_poses, ws)
+
+
+def _pack(maps):
+    feat = [np.argmax(m.x, axis=1) for m in maps]
+    node_ptr = np.concatenate([[0], np.cumsum([len(f) for f in feat])]).astype(np.int64)
+    edge_ptr = np.concatenate([[0], np.cumsum([m.edge_index.shape[1] for m in maps])])
+    cat = lambda parts, shape, dt: (np.concatenate(parts).astype(dt) if parts else
+                                    np.zeros(shape, dt))
+    return {"features": cat(feat, (0,), np.int16), "node_ptr": node_ptr,
+            "boxes": cat([m.boxes for m in maps], (0, 4), np.int16),
+            "edges": cat([m.edge_index.T for m in maps], (0, 2), np.int32).reshape(-1, 2),
+            "edge_ptr": edge_ptr.astype(np.int64)}
+
+
+def _unpack(features, node_ptr, boxes, edges, edge_ptr):
+    """EgoMaps back from the flat arrays; directed edges keep their stored order."""
+    maps = []
+    per_label = N_SIZES * N_LOCATIONS
+    for i in range(len(node_ptr) - 1):
+        f = features[node_ptr[i]:node_ptr[i + 1]].astype(np.int64)
+        x = np.zeros((len(f), N_FEATURES), np.float32)
+        x[np.arange(len(f)), f] = 1.0
+        maps.append(EgoMap(x, edges[edge_ptr[i]:edge_ptr[i + 1]].T.astype(np.int64),
+                           f // per_label, boxes[node_ptr[i]:node_ptr[i + 1]].astype(np.int64)))
+    return maps
+
+
+def perceive(ws, poses, noise, rng):
+    """EgoMaps of poses as the robot perceives them: render, segmentation noise, parse."""
+    return [parse(noise(view, rng)) for view in ws.render_many(poses)]
+
+
+def build(config, progress=True, chunk=500):
+    """Generate a dataset in memory."""
+    from egoloc import workspace
+    from egoloc.workspace import SegmentationNoise
+    ws = workspace.load(config.workspace)
+    noise = SegmentationNoise(config.noise_level)
+    splits = {}
+    train_poses = None
+    for i, (name, n) in enumerate(zip(SPLITS, (config.n_train, config.n_test))):
+        rng = np.random.default_rng([config.seed, i])
+        poses = ws.sample_free_poses(n, rng)
+        train_poses = poses if train_poses is None else train_poses
+        splits[name] = poses
+    places = make_places(ws, config.classes, train_poses, config.seed)
+    out = {}
+    for i, name in enumerate(SPLITS):
+        poses = splits[name]
+        y = places.classify(poses)
+        # a free pose in a cell judged placeless by the conservative raster: resample it
+        rng = np.random.default_rng([config.seed, i, 1])
+        while (y < 0).any():
+            bad = np.nonzero(y < 0)[0]
+            poses[bad] = ws.sample_free_poses(len(bad), rng)
+            y[bad] = places.classify(poses[bad])
+        noise_rng = np.random.default_rng([config.seed, i, 2])
+        maps = []
+        bar = tqdm(total=len(poses), desc=f"{config.workspace} {name}", disable=not progress,
+                   unit="view")
+        for a in range(0, len(poses), chunk):
+            maps += perceive(ws, poses[a:a + chunk], noise, noise_rng)
+            bar.update(min(chunk, len(poses) - a))
+        bar.close()
+        out[name] = Split(poses, y, maps)
+    return Dataset(config, places, out["train"], out["test"])
+
+
+def save(ds, path):
+    """Write atomically: a temporary file in the same folder, then rename."""
+    arrays = {"format_version": np.array(FORMAT_VERSION),
+              "config": np.array(json.dumps(asdict(ds.config))),
+              "places": np.array(json.dumps(ds.places.describe()))}
+    for name in SPLITS:
+        split = getattr(ds, name)
+        arrays[f"{name}_poses"] = split.poses
+        arrays[f"{name}_y"] = split.y
+        for k, v in _pack(split.maps).items():
+            arrays[f"{name}_{k}"] = v
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load(path, ws=None):
+    """Read a dataset file; raises DatasetError naming what is wrong with it."""
+    from egoloc import workspace
+    from egoloc.places import KMeansPlaces
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            files = dict(f)
+    except Exception as e:   # zipfile / format errors of a truncated or foreign file
+        raise DatasetError(f"{path} is not a readable egoloc dataset ({e}); delete it to "
+                           f"rebuild") from None
+    if "format_version" not in files or "config" not in files:
+        raise DatasetError(f"{path} is not an egoloc dataset (no format_version/config)")
+    if int(files["format_version"]) != FORMAT_VERSION:
+        raise DatasetError(f"{path} has format version {int(files['format_version'])}, this "
+                           f"egoloc reads {FORMAT_VERSION}; delete it to rebuild")
+    try:
+        config = DatasetConfig(**json.loads(str(files["config"])))
+        places_desc = json.loads(str(files["places"]))
+        splits = {}
+        for name in SPLITS:
+            maps = _unpack(*(files[f"{name}_{k}"] for k in
+                             ("features", "node_ptr", "boxes", "edges", "edge_ptr")))
+            splits[name] = Split(files[f"{name}_poses"], files[f"{name}_y"], maps)
+            if not (len(maps) == len(splits[name].y) == len(splits[name].poses)):
+                raise ValueError(f"{name} split sizes disagree")
+    except (KeyError, ValueError, TypeError) as e:
+        raise DatasetError(f"{path} is damaged or foreign ({e}); delete it to rebuild") from None
+    ws = ws or workspace.load(config.workspace)
+    if places_desc["kind"] == "kmeans":
+        places = KMeansPlaces(places_desc["n_classes"], places_desc["heading_scale"],
+                              places_desc["seed"])
+        places.centroids_ = np.asarray(places_desc["centroids"])
+    else:
+        places = make_places(ws, "grid", None, config.seed)
+    return Dataset(config, places, splits["train"], splits["test"])
+
+
+def path_for(config, root="data"):
+    return os.path.join(root, config.workspace, config.filename)
+
+
+def get(config, root="data", progress=True):
+    """The dataset for ``config``: loaded from ``data/`` when present, else built and saved."""
+    path = path_for(config, root)
+    if os.path.exists(path):
+        return load(path)
+    ds = build(config, progress=progress)
+    save(ds, path)
+    return ds
