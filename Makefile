@@ -6,6 +6,9 @@ export MPLBACKEND := Agg
 
 .PHONY: venv test test-all demo reproduce bench clean
 
+# make reproduce QUICK=1: the smoke version (small datasets and episode counts)
+QUICK ?=
+
 venv: .venv/.installed
 
 .venv/.installed: setup.cfg pyproject.toml
@@ -23,6 +26,9 @@ test-all: venv
 
 demo: venv
 	$(PY) -m egoloc demo -o runs/demo
+
+reproduce: venv
+	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick)
 
 clean:
 	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +

@@ -69,6 +69,51 @@ def cmd_demo(args):
         print(f"{name}: {len(ws.boxes)} boxes, map and {len(poses)} views in {args.output}/")
 
 
+def cmd_dataset(args):
+    from egoloc import dataset
+    cfg = _config(dataset.DatasetConfig, workspace=args.name, n_train=args.train,
+                  n_test=args.test, seed=args.seed, classes=args.classes)
+    _workspace(args.name)
+    path = dataset.path_for(cfg, args.root)
+    reused = __import__("os").path.exists(path)
+    try:
+        ds = dataset.get(cfg, root=args.root)
+    except dataset.DatasetError as e:
+        raise UsageError(str(e)) from None
+    nodes = np.mean([m.n_nodes for m in ds.train.maps])
+    print(f"{'reused' if reused else 'wrote'} {path}: {len(ds.train)} train / {len(ds.test)} "
+          f"test views, {ds.places.n_classes} {cfg.classes} classes, {nodes:.1f} nodes per map")
+
+
+def cmd_train(args):
+    from egoloc import dataset
+    from egoloc.experiments import train
+    _workspace(args.name)
+    cfg = _config(train.TrainConfig, workspace=args.name, classifier=args.classifier,
+                  classes=args.classes, n_train=args.train, n_test=args.test, seed=args.seed,
+                  epochs=args.epochs)
+    try:
+        m = train.run(cfg, root=args.runs, data_root=args.root)
+    except dataset.DatasetError as e:
+        raise UsageError(str(e)) from None
+    print(f"{m['workspace']} {m['classifier']} ({m['classes']}, K={m['n_classes']}): "
+          f"top-1 {m['top1']:.3f}  top-5 {m['top5']:.3f}  chance {m['chance']:.4f}  "
+          f"-> {train.run_dir(cfg.workspace, cfg.classifier, cfg.classes, args.runs)}/")
+
+
+def cmd_reproduce(args):
+    from egoloc.experiments import table1
+    table1.main((["--quick"] if args.quick else []) + ["--workers", str(args.workers)])
+
+
+def _config(cls, **kw):
+    """A config dataclass from CLI values; a bad value becomes a one-line usage error."""
+    try:
+        return cls(**kw)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="egoloc", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -88,6 +133,33 @@ def build_parser():
     r.add_argument("--rgb", action="store_true", help="shaded colour picture instead of labels")
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=cmd_render)
+
+    from egoloc.dataset import DatasetConfig
+    ds = sub.add_parser("dataset", help="perceived ego-maps of random poses -> data/WS/")
+    ds.add_argument("name")
+    ds.add_argument("--train", type=int, default=DatasetConfig.n_train, help="training views")
+    ds.add_argument("--test", type=int, default=DatasetConfig.n_test, help="test views")
+    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--classes", choices=("grid", "kmeans"), default="grid")
+    ds.add_argument("--root", default="data", help="dataset folder")
+    ds.set_defaults(func=cmd_dataset)
+
+    t = sub.add_parser("train", help="train a single-view place classifier -> runs/train/")
+    t.add_argument("name")
+    t.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
+    t.add_argument("--classes", choices=("grid", "kmeans"), default="grid")
+    t.add_argument("--train", type=int, default=DatasetConfig.n_train, help="training views")
+    t.add_argument("--test", type=int, default=DatasetConfig.n_test, help="test views")
+    t.add_argument("--epochs", type=int, default=5)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--root", default="data", help="dataset folder")
+    t.add_argument("--runs", default="runs/train", help="output folder")
+    t.set_defaults(func=cmd_train)
+
+    rp = sub.add_parser("reproduce", help="the paper's Table 1 -> runs/table1/")
+    rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
+    rp.add_argument("--workers", type=int, default=2, help="worker processes")
+    rp.set_defaults(func=cmd_reproduce)
 
     d = sub.add_parser("demo", help="maps and views of the five presets")
     d.add_argument("-o", "--output", default="runs/demo")

@@ -26,8 +26,10 @@ def draw_map(ax, ws, grid_m=2.0, rooms=True):
         lab = int(b[6])
         if lab in _FLOOR_LIKE:
             continue
-        ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1],
-                               color=LABEL_COLORS[lab] / 255, lw=0))
+        overhead = b[2] >= 2.0          # ceiling lamps: outlines, not to hide the furniture
+        ax.add_patch(Rectangle((b[0], b[1]), b[3] - b[0], b[4] - b[1], lw=0.6 if overhead else 0,
+                               fill=not overhead, color=LABEL_COLORS[lab] / 255,
+                               ls=":" if overhead else "-"))
     if grid_m:
         for gx in np.arange(x0, x1 + 1e-9, grid_m):
             ax.axvline(gx, color="k", lw=0.3, alpha=0.35)

@@ -84,15 +84,34 @@ def test_floor_below_and_ceiling_above(ws801):
         assert (view != 255).all()          # closed world: every ray hits a box
 
 
-def test_close_to_a_wall_sees_mostly_wall(ws801):
-    # exterior south wall occupies y in [0, 0.2]; find spots 0.3 m north of it facing south
+def bare_wall_spots(ws, dist=0.3):
+    """Poses ``dist`` m in front of a wall face, facing it, with nothing but wall within
+    0.6 m either side along the face (no window, picture, door or furniture)."""
+    b = ws.boxes
     wall = LABEL_ID["wall"]
-    seen = []
-    for x in np.linspace(1.0, 17.0, 33):
-        if ws801.is_free(x, 0.5) and ws801.is_free(x - 0.5, 0.5) and ws801.is_free(x + 0.5, 0.5):
-            seen.append(np.mean(ws801.render(x, 0.5, -np.pi / 2) == wall))
-    assert len(seen) >= 5
-    assert np.median(seen) > 0.9, seen
+    others = b[~np.isin(b[:, 6], [wall, LABEL_ID["floor"], LABEL_ID["ceiling"]])]
+    spots = []
+    for w in b[(b[:, 6] == wall) & (b[:, 5] - b[:, 2] > 2.0)]:
+        for normal in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            along = 0 if normal[0] == 0 else 1          # axis running along the face
+            lo, hi = w[along], w[along + 3]
+            face = w[1 - along + (3 if normal[1 - along] > 0 else 0)]
+            for t in np.arange(lo + 0.6, hi - 0.6, 0.5):
+                p = np.zeros(2)
+                p[along], p[1 - along] = t, face + normal[1 - along] * dist
+                near = ((others[:, along] < t + 0.6) & (others[:, along + 3] > t - 0.6)
+                        & (others[:, 1 - along] < max(face, p[1 - along]) + 0.05)
+                        & (others[:, 4 - along] > min(face, p[1 - along]) - 0.05))
+                if not near.any() and ws.is_free(*p):
+                    spots.append((p[0], p[1], np.arctan2(-normal[1], -normal[0])))
+    return spots
+
+
+def test_close_to_a_wall_sees_mostly_wall(ws801):
+    spots = bare_wall_spots(ws801)
+    assert len(spots) >= 10
+    seen = [np.mean(ws801.render(*p) == LABEL_ID["wall"]) for p in spots]
+    assert np.median(seen) > 0.95 and np.mean(np.array(seen) > 0.6) > 0.95, seen
 
 
 def test_random_actions_never_end_in_obstacles(ws801):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from egoloc.workspace.layout import CEILING_Z, FLOOR, CEIL, build_apartment
-from egoloc.workspace.motion import (ROBOT_HEIGHT, ROBOT_RADIUS, STEP_M, MotionNoise, drive,
+from egoloc.workspace.motion import (FLAT_M, ROBOT_HEIGHT, ROBOT_RADIUS, STEP_M, MotionNoise, drive,
                                      free_raster, point_free, points_free, wrap_angle)
 from egoloc.workspace.noise import SegmentationNoise
 from egoloc.workspace.render import Camera, render_view, render_views, shade
@@ -43,7 +43,8 @@ class Workspace:
         self.motion_noise = motion_noise
         lab = self.boxes[:, 6]
         self.floors = np.ascontiguousarray(self.boxes[lab == FLOOR][:, [0, 1, 3, 4]])
-        blocking = (lab != FLOOR) & (lab != CEIL) & (self.boxes[:, 2] < ROBOT_HEIGHT)
+        blocking = ((lab != FLOOR) & (lab != CEIL) & (self.boxes[:, 2] < ROBOT_HEIGHT)
+                    & (self.boxes[:, 5] > FLAT_M))
         self.obstacles = np.ascontiguousarray(self.boxes[blocking][:, [0, 1, 3, 4]])
         self.extent = (self.boxes[:, 0].min(), self.boxes[:, 1].min(),
                        self.boxes[:, 3].max(), self.boxes[:, 4].max())

@@ -245,6 +245,30 @@ def _corridor(b, room):
         _against_wall(b, room, b.rng.choice(["S", "N"]), 0.9, 0.35, 0.0, 1.0, OTHER)
 
 
+def _clutter(b, room, ext_sides):
+    """What every lived-in room has: a ceiling lamp, pictures, a window on each outside
+    wall, a floor lamp or plant, and a rug in living rooms and bedrooms."""
+    x0, y0, x1, y1 = room.rect
+    cx = b.rng.uniform(x0 + 0.4 * (x1 - x0), x0 + 0.6 * (x1 - x0))
+    cy = b.rng.uniform(y0 + 0.4 * (y1 - y0), y0 + 0.6 * (y1 - y0))
+    r = 0.2 if room.kind != "corridor" else 0.15
+    b.add(cx - r, cy - r, CEILING_Z - 0.15, cx + r, cy + r, CEILING_Z, OTHER)   # ceiling lamp
+    for _ in range(int(b.rng.integers(1, 4))):                                   # pictures
+        w, z0 = b.rng.uniform(0.4, 1.2), b.rng.uniform(1.1, 1.5)
+        _wall_decor(b, room, ["S", "N", "W", "E"], w, z0, z0 + b.rng.uniform(0.3, 0.8), OTHER)
+    for side in ext_sides[1:]:                                                  # more windows
+        _wall_decor(b, room, [side], b.rng.uniform(0.8, 1.6), 0.9, 2.1, OTHER)
+    if room.kind != "corridor":
+        for side in b.rng.permutation(["S", "N", "W", "E"]):
+            if _against_wall(b, room, side, 0.35, 0.35, 0.0, float(b.rng.uniform(0.8, 1.6)),
+                             OTHER) is not None:
+                break                                                            # lamp / plant
+    if room.kind in ("living", "bedroom") and x1 - x0 > 2.6 and y1 - y0 > 2.6:
+        w, d = b.rng.uniform(1.2, 2.2), b.rng.uniform(1.0, 1.8)                 # rug (flat)
+        rx, ry = b.rng.uniform(x0 + 0.3, x1 - 0.3 - w), b.rng.uniform(y0 + 0.3, y1 - 0.3 - d)
+        b.add(rx, ry, 0.0, rx + w, ry + d, 0.01, OTHER)
+
+
 FURNISH = {"bedroom": _bedroom, "living": _living, "kitchen": _kitchen, "bathroom": _bathroom,
            "study": _study}
 
@@ -343,7 +367,9 @@ def build_apartment(nx, ny, seed, cell_m=2.0):
                                       ("W", room.rect[0] <= EXT_WALL + 1e-6),
                                       ("E", room.rect[2] >= W - EXT_WALL - 1e-6)) if hit]
         FURNISH[room.kind](b, room, ext_sides)
+        _clutter(b, room, ext_sides)
     _corridor(b, corridor)
+    _clutter(b, corridor, [])
 
     boxes = np.array(b.boxes, dtype=np.float64)
     furniture = np.array(b.furniture, dtype=np.int64)

@@ -1,7 +1,8 @@
 """Free space, actions and odometry.
 
 A robot position is free when it lies on the floor and its disc (radius 0.1 m) touches no
-obstacle, i.e. no box other than the floor that starts below ``ROBOT_HEIGHT``. An action is
+obstacle, i.e. no box other than the floor that starts below ``ROBOT_HEIGHT`` and rises
+above ``FLAT_M`` (rugs are driven over). An action is
 (rotate r degrees counter-clockwise, then drive forward f metres); the drive stops at the last
 free position along the path, so the robot never ends inside an obstacle.
 """
@@ -14,6 +15,7 @@ from numba import njit
 
 ROBOT_RADIUS = 0.1   # m
 ROBOT_HEIGHT = 1.5   # m; boxes starting above this height do not block the robot
+FLAT_M = 0.05        # m; boxes no taller than this (rugs) do not block the robot
 STEP_M = 0.01        # m, resolution of the collision walk
 
 

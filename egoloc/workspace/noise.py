@@ -131,8 +131,8 @@ class SegmentationNoise:
     pixels (standard deviation), and on average n_blobs spurious blobs appear.
     """
 
-    def __init__(self, level=1.0, seed=0, p_swap=0.35, p_miss=0.3, small_px=1500,
-                 big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=2.0):
+    def __init__(self, level=1.0, seed=0, p_swap=0.3, p_miss=0.3, small_px=1500,
+                 big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=1.6):
         if not np.isfinite(level) or level < 0:
             raise ValueError(f"noise level must be a finite number >= 0, got {level}")
         self.level = float(level)

@@ -1,0 +1,126 @@
+"""Active localization episodes: L sense-plan-act cycles, reward at the last viewpoint.
+
+One cycle, as the robot runs it::
+
+    view -> (segmentation noise) -> parse -> classifier -> reciprocal ranks -> RRPF.update
+         -> state = per-class max-pooled particle scores -> planner -> action -> ws.step
+         -> RRPF.predict(odometry)
+
+Modes: ``active`` (the planner chooses; learns when training), ``passive`` (random actions),
+``single`` (stop after the first viewpoint). The reward is +1 when the filter's top-1 class at
+the last viewpoint is the robot's true class, else -1.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from egoloc.gcn import reciprocal_ranks
+from egoloc.scene_graph import parse
+
+MODES = ("active", "passive", "single")
+
+# Table 1 action set: (rotate deg, forward m). More rotations than the paper's long-term set
+# (DESIGN.md), as the paper's first set had: four turns in place, four turn-and-drive moves and
+# a plain drive, so the robot can both look around and change its viewpoint.
+TABLE1_ACTIONS = ((0.0, 1.0), (30.0, 0.0), (-30.0, 0.0), (90.0, 0.0), (-90.0, 0.0),
+                  (180.0, 0.0), (45.0, 0.5), (-45.0, 0.5), (0.0, 0.5))
+# The paper's long-term action set (§4), tuned to avoid getting stuck.
+LONGTERM_ACTIONS = ((0.0, 0.5), (0.0, 1.5), (30.0, 0.3), (-35.0, 0.3), (80.0, 1.0),
+                    (-85.0, 1.0), (140.0, 0.0), (-145.0, 0.0), (180.0, 0.0))
+
+PARTS = ("render", "noise", "A_preprocess", "B_filter", "C_plan", "D_retrain")
+
+
+@dataclass
+class Cycle:
+    """What happened at one viewpoint."""
+    pose: np.ndarray
+    top1: int
+    true_class: int
+    action: int = -1             # index into the action set; -1 at the last viewpoint
+    view: np.ndarray | None = None
+    emap: object = None
+    particles: np.ndarray | None = None
+    times: dict = field(default_factory=dict)   # seconds per part of the cycle
+
+
+@dataclass
+class EpisodeResult:
+    cycles: list
+    reward: float
+
+    @property
+    def success(self):
+        return self.reward > 0
+
+
+class Robot:
+    """The sense-plan-act loop around a workspace, a classifier, a filter and a planner."""
+
+    def __init__(self, ws, places, classifier, pf, planner=None, noise=None,
+                 actions=TABLE1_ACTIONS, n_cycles=4):
+        if n_cycles < 1:
+            raise ValueError(f"an episode needs at least one cycle, got {n_cycles}")
+        self.ws, self.places, self.classifier = ws, places, classifier
+        self.pf, self.planner, self.noise = pf, planner, noise
+        self.actions = tuple(actions)
+        self.n_cycles = n_cycles
+
+    def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False):
+        """Run one episode from ``start_pose``; ``rng`` drives noise and random actions.
+        With ``learn`` the planner is updated incrementally after each transition."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if mode == "active" and self.planner is None:
+            raise ValueError("active mode needs a planner")
+        clock = time.perf_counter
+        pose = np.asarray(start_pose, np.float64)
+        self.pf.reset()
+        n = 1 if mode == "single" else self.n_cycles
+        cycles, prev = [], None
+        for t in range(n):
+            times = {}
+            t0 = clock()
+            clean = self.ws.render(*pose)
+            t1 = clock()
+            view = clean if self.noise is None else self.noise(clean, rng)
+            t2 = clock()
+            emap = parse(view)
+            rr = reciprocal_ranks(self.classifier.scores(emap))
+            t3 = clock()
+            self.pf.update(rr)
+            state = self.pf.class_scores()
+            top1 = self.pf.top1()
+            t4 = clock()
+            times.update(render=t1 - t0, noise=t2 - t1, A_preprocess=t3 - t2, B_filter=t4 - t3)
+            last = t == n - 1
+            if learn and prev is not None:
+                t5 = clock()
+                reward = self._reward(top1, pose) if last else 0.0
+                self.planner.update(prev[0], prev[1], reward, state, last)
+                times["D_retrain"] = clock() - t5
+            action = -1
+            if not last:
+                t6 = clock()
+                if mode == "active":
+                    action = self.planner.act(state, episode_index, greedy=not learn)
+                else:
+                    action = int(rng.integers(len(self.actions)))
+                times["C_plan"] = clock() - t6
+            cycles.append(Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
+                                view if record else None, emap if record else None,
+                                self.pf.poses() if record else None, times))
+            if last:
+                break
+            prev = (state, action)
+            pose, info = self.ws.step(pose, self.actions[action], rng)
+            t7 = clock()
+            self.pf.predict(info)
+            times["B_filter"] += clock() - t7
+        return EpisodeResult(cycles, self._reward(cycles[-1].top1, cycles[-1].pose))
+
+    def _reward(self, top1, pose):
+        return 1.0 if top1 == int(self.places.classify(pose)[0]) else -1.0
