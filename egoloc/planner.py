@@ -1,0 +1,504 @@
+"""Nearest-neighbour Q-learning (Shah & Xie 2018) over per-action bag-of-words indexes (§3.3).
+
+State. A particle filter's per-class score vector s (K,) is read as visual words: its top-M
+classes, with reciprocal-rank weights 1/(rank+1) (rank 0 = best, ties to the lower class index).
+M = 8 by default: the weights fall as 1/(r+1), so the top 8 ranks hold 93 % of the squared norm
+of the full RR vector (sum 1/(r+1)^2 = 1.53 of pi^2/6 = 1.64) and thus dominate any dot product
+between two states, while 8 words keep a query to 8 short posting scans.
+
+Similarity. sim(x, y) = sum over shared words of w_x * w_y (dot product of the sparse RR vectors).
+It is computed exactly in integers: rank r weighs L // (r+1) with L = lcm(1..M), and the float
+returned is that integer / L^2. Ties are frequent with RR weights, so exact arithmetic makes them
+true ties, broken by the lower item id, identically here and in `brute_force_topk`.
+
+Database. Triplets (s, a, q) are stored as a struct of arrays that doubles when full: words
+(N, M) int32 (the word at each rank; the weight follows from the rank), action (N,) int32 and
+q (N,) float64. Item ids are global, in insertion order.
+
+Bounded inverted index. One index per action: for each (action, word) a ring buffer of fixed
+capacity P (`posting_cap`) holding (item id, rank of the word in that item) for the P most
+recent items of that action containing the word; older entries are overwritten. A query scans
+the M postings of its words, at most M * P entries, accumulating sim per item in a temporary
+open-addressing hash table of fixed size (the paper's "temporary hash table that maps score
+values to items"), then keeps the k best. Nothing touched depends on N, so a query costs
+O(M * P) whatever the database size. While no posting of the query's words has overflowed the
+result equals brute force exactly; past that, an item counts only the words under which it is
+still indexed, which biases retrieval towards recent items - whose q values are the fresher.
+P = 64 by default: the paper's 10,000 episodes x 4 cycles give 40,000 triplets, about 55 entries
+per (action, word) for 9 actions and 648 classes, so most postings never overflow, while a
+saturated query scans at most 512 entries (a few us).
+
+Q estimate. Q(s, a) = mean q of the k = 4 most similar items of action a; the mean of fewer
+when fewer share a word with s; `q_init` (0.0) when none does.
+
+Update. target = r + gamma * max_p Q(s', p) (just r when done); with Q_hat = Q(s, a),
+the new triplet (s, a, Q_hat + alpha (target - Q_hat)) is appended to action a's index, and each
+of the k neighbours that made Q_hat moves q <- q + alpha (target - q), as NNQL updates its
+neighbours. The second rule matters: similarity ties go to the lower (older) id, so an often
+retrieved old item would otherwise keep its first value forever. After an update the new item's q
+equals the mean of its updated neighbours' q.
+
+Exploration. Episodes are counted from 0; episodes 0..24 (`n_random_episodes`) act uniformly at
+random, later ones are epsilon-greedy with epsilon = 1 / (0.1 (episode + 1) + 1). Greedy ties go
+to the lower action index.
+
+The kernels share the planner's scratch buffers: one planner must not be queried from two
+threads at once.
+"""
+import json
+import math
+import time
+
+import numpy as np
+import scipy.sparse
+from numba import njit
+
+FORMAT_VERSION = 1
+_MAX_M = 20  # M * lcm(1..M)^2 must fit in int64
+
+
+def _int_weights(m):
+    """Integer RR weights L // (r+1) for ranks 0..m-1, L = lcm(1..m); also returns L."""
+    lcm = math.lcm(*range(1, m + 1))
+    return lcm // np.arange(1, m + 1, dtype=np.int64), lcm
+
+
+def epsilon(episode, n_random_episodes=25):
+    """Exploration rate of an episode (counted from 0): 1 before `n_random_episodes`, then the paper's."""
+    if episode < n_random_episodes:
+        return 1.0
+    return 1.0 / (0.1 * (episode + 1) + 1.0)
+
+
+# ----------------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def _top_words(scores, m):
+    """Classes of the m highest scores, best first; ties to the lower class index."""
+    top = np.empty(m, np.int64)
+    val = np.empty(m, np.float64)
+    n = 0
+    for c in range(scores.shape[0]):
+        x = scores[c]
+        if n == m and not x > val[m - 1]:
+            continue
+        j = n if n < m else m - 1
+        while j > 0 and val[j - 1] < x:
+            top[j] = top[j - 1]
+            val[j] = val[j - 1]
+            j -= 1
+        top[j] = c
+        val[j] = x
+        if n < m:
+            n += 1
+    return top
+
+
+@njit(cache=True)
+def _top_words_rows(states, m):
+    out = np.empty((states.shape[0], m), np.int32)
+    for i in range(states.shape[0]):
+        out[i] = _top_words(states[i], m)
+    return out
+
+
+@njit(cache=True)
+def _push(item, words, a, index):
+    """Append `item` to the ring buffers of its words in action a's index."""
+    post_ids, post_rank, post_count = index
+    cap = post_ids.shape[2]
+    for r in range(words.shape[0]):
+        w = words[r]
+        slot = post_count[a, w] % cap
+        post_ids[a, w, slot] = item
+        post_rank[a, w, slot] = r
+        post_count[a, w] += 1
+
+
+@njit(cache=True)
+def _push_many(words, actions, start, index):
+    for i in range(words.shape[0]):
+        _push(start + i, words[i], actions[i], index)
+
+
+@njit(cache=True)
+def _knn(words, a, k, wint, index, scratch):
+    """k most similar items of action a; fills scratch's out_ids/out_sims, returns how many."""
+    post_ids, post_rank, post_count = index
+    keys, vals, used, out_ids, out_sims = scratch
+    cap = post_ids.shape[2]
+    mask = keys.shape[0] - 1
+    shift = 32
+    t = keys.shape[0]
+    while t > 1:
+        t >>= 1
+        shift -= 1
+    n_used = 0
+    for i in range(words.shape[0]):
+        w = words[i]
+        wq = wint[i]
+        for j in range(min(post_count[a, w], cap)):
+            item = post_ids[a, w, j]
+            h = ((item * 2654435761) & 0xFFFFFFFF) >> shift
+            while True:  # linear probing; the table is at most 1/8 full
+                key = keys[h]
+                if key == item:
+                    break
+                if key == -1:
+                    keys[h] = item
+                    vals[h] = 0
+                    used[n_used] = h
+                    n_used += 1
+                    break
+                h = (h + 1) & mask
+            vals[h] += wq * wint[post_rank[a, w, j]]
+    n = 0
+    for u in range(n_used):
+        h = used[u]
+        item = keys[h]
+        sim = vals[h]
+        keys[h] = -1
+        if n == k and (sim < out_sims[k - 1] or (sim == out_sims[k - 1] and item > out_ids[k - 1])):
+            continue
+        j = n if n < k else k - 1
+        while j > 0 and (out_sims[j - 1] < sim or (out_sims[j - 1] == sim and out_ids[j - 1] > item)):
+            out_ids[j] = out_ids[j - 1]
+            out_sims[j] = out_sims[j - 1]
+            j -= 1
+        out_ids[j] = item
+        out_sims[j] = sim
+        if n < k:
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def _q_of_words(words, a, k, q_init, wint, index, scratch, item_q):
+    n = _knn(words, a, k, wint, index, scratch)
+    if n == 0:
+        return q_init
+    out_ids = scratch[3]
+    total = 0.0
+    for j in range(n):
+        total += item_q[out_ids[j]]
+    return total / n
+
+
+@njit(cache=True)
+def _q_action(scores, a, k, q_init, wint, index, scratch, item_q):
+    return _q_of_words(_top_words(scores, wint.shape[0]), a, k, q_init, wint, index, scratch, item_q)
+
+
+@njit(cache=True)
+def _q_all(scores, k, q_init, wint, index, scratch, item_q):
+    words = _top_words(scores, wint.shape[0])
+    n_actions = index[2].shape[0]
+    q = np.empty(n_actions, np.float64)
+    for a in range(n_actions):
+        q[a] = _q_of_words(words, a, k, q_init, wint, index, scratch, item_q)
+    return q
+
+
+@njit(cache=True)
+def _update(s, a, r, s_next, done, alpha, gamma, q_init, k, wint, index, scratch,
+            item_words, item_action, item_q, n_items):
+    """One NNQL step (see module docstring); appends item `n_items` and returns its q."""
+    target = r
+    if not done:
+        target += gamma * np.max(_q_all(s_next, k, q_init, wint, index, scratch, item_q))
+    words = _top_words(s, wint.shape[0])
+    n = _knn(words, a, k, wint, index, scratch)
+    q_hat = q_init
+    if n > 0:
+        out_ids = scratch[3]
+        q_hat = 0.0
+        for j in range(n):
+            q_hat += item_q[out_ids[j]]
+        q_hat /= n
+        for j in range(n):
+            item_q[out_ids[j]] += alpha * (target - item_q[out_ids[j]])
+    q_new = q_hat + alpha * (target - q_hat)
+    item_words[n_items] = words
+    item_action[n_items] = a
+    item_q[n_items] = q_new
+    _push(n_items, words, a, index)
+    return q_new
+
+
+@njit(cache=True)
+def _synthetic_words(n, n_classes, m, seed):
+    """PF-like states: a centre class from a Zipf(1) law over a random permutation of the
+    classes (some places are visited far more), then m-1 distinct classes within +-3m of it."""
+    np.random.seed(seed)
+    perm = np.random.permutation(n_classes)
+    cdf = np.cumsum(1.0 / np.arange(1, n_classes + 1))
+    cdf /= cdf[-1]
+    out = np.empty((n, m), np.int32)
+    for i in range(n):
+        c = perm[min(np.searchsorted(cdf, np.random.random()), n_classes - 1)]
+        out[i, 0] = c
+        j = 1
+        while j < m:
+            w = (c + np.random.randint(-3 * m, 3 * m + 1)) % n_classes
+            fresh = True
+            for t in range(j):
+                fresh = fresh and out[i, t] != w
+            if fresh:
+                out[i, j] = w
+                j += 1
+    return out
+
+
+# -------------------------------------------------------------------------------- public API
+def state_words(scores, m):
+    """Top-m classes of `scores` (K,), best first, ties to the lower index, and their
+    reciprocal-rank weights 1/(rank+1): (word_ids int64 (m,), weights float64 (m,))."""
+    scores = np.asarray(scores, dtype=np.float64)
+    if not 1 <= m <= scores.shape[0]:
+        raise ValueError(f"m={m} must be in 1..{scores.shape[0]}")
+    return _top_words(scores, m), 1.0 / np.arange(1, m + 1)
+
+
+def brute_force_topk(query_scores, stored_states, k, m):
+    """Reference search: dense RR vectors of the top-m words of every stored state (N, K),
+    all N dot products, best k first (ties to the lower row). Only rows sharing a word with the
+    query are returned: (ids int64 (<=k,), sims float64 (<=k,)), exact as in the index."""
+    stored_states = np.asarray(stored_states, dtype=np.float64)
+    n, n_classes = stored_states.shape
+    wint, lcm = _int_weights(m)
+    rows = np.argsort(-stored_states, axis=1, kind="stable")[:, :m]
+    dense = np.zeros((n, n_classes), np.int64)
+    np.put_along_axis(dense, rows, wint[None, :], axis=1)
+    query = np.zeros(n_classes, np.int64)
+    query[np.argsort(-np.asarray(query_scores, dtype=np.float64), kind="stable")[:m]] = wint
+    sims = dense @ query
+    order = np.lexsort((np.arange(n), -sims))
+    ids = order[sims[order] > 0][:k]
+    return ids.astype(np.int64), sims[ids] / float(lcm * lcm)
+
+
+class NNQPlanner:
+    """NNQL action planner; states are per-class score vectors (K,) (see module docstring).
+
+    n_actions, n_classes: |A| and K.  k: neighbours averaged per Q estimate.  m: words per state
+    (<= 20).  alpha, gamma: learning rate and discount.  q_init: Q where no stored item shares a
+    word.  posting_cap: ring-buffer length P per (action, word); a query scans <= m * P entries.
+    n_random_episodes: episodes acting at random before epsilon-greedy.  seed: exploration RNG.
+    """
+
+    def __init__(self, n_actions, n_classes, k=4, m=8, alpha=0.1, gamma=0.9, q_init=0.0,
+                 posting_cap=64, n_random_episodes=25, seed=0):
+        if not 1 <= m <= min(n_classes, _MAX_M):
+            raise ValueError(f"m={m} must be in 1..{min(n_classes, _MAX_M)}")
+        if min(k, posting_cap, n_actions) < 1:
+            raise ValueError("k, posting_cap and n_actions must be positive")
+        self.n_actions, self.n_classes, self.k, self.m = int(n_actions), int(n_classes), int(k), int(m)
+        self.alpha, self.gamma, self.q_init = float(alpha), float(gamma), float(q_init)
+        self.posting_cap, self.n_random_episodes = int(posting_cap), int(n_random_episodes)
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(seed)
+        self._wint, lcm = _int_weights(self.m)
+        self._sim_scale = float(lcm * lcm)
+        shape = (self.n_actions, self.n_classes)
+        self._index = (np.zeros(shape + (self.posting_cap,), np.int32),
+                       np.zeros(shape + (self.posting_cap,), np.int8),
+                       np.zeros(shape, np.int64))
+        table = 1 << (8 * self.m * self.posting_cap - 1).bit_length()
+        self._scratch = (np.full(table, -1, np.int32), np.zeros(table, np.int64),
+                         np.zeros(table, np.int64), np.zeros(self.k, np.int64), np.zeros(self.k, np.int64))
+        self._n = 0
+        self._words = np.zeros((1024, self.m), np.int32)
+        self._action = np.zeros(1024, np.int32)
+        self._q = np.zeros(1024, np.float64)
+
+    def get_params(self):
+        """Constructor arguments, as a dict."""
+        return dict(n_actions=self.n_actions, n_classes=self.n_classes, k=self.k, m=self.m,
+                    alpha=self.alpha, gamma=self.gamma, q_init=self.q_init, posting_cap=self.posting_cap,
+                    n_random_episodes=self.n_random_episodes, seed=self.seed)
+
+    @property
+    def n_items(self):
+        """Stored (state, action, q) triplets, all actions together."""
+        return self._n
+
+    def _reserve(self, extra):
+        need = self._n + extra
+        if need > self._q.shape[0]:
+            size = 1 << (need - 1).bit_length()
+            self._words = np.resize(self._words, (size, self.m))
+            self._action = np.resize(self._action, size)
+            self._q = np.resize(self._q, size)
+
+    def _scores(self, scores):
+        scores = np.asarray(scores, dtype=np.float64)
+        if scores.shape != (self.n_classes,):
+            raise ValueError(f"scores must have shape ({self.n_classes},), got {scores.shape}")
+        return scores
+
+    def _add_words(self, words, actions, q):
+        """Bulk insert: words (n, m) int32 (word per rank), actions (n,), q (n,)."""
+        words = np.ascontiguousarray(words, dtype=np.int32)
+        actions = np.ascontiguousarray(actions, dtype=np.int32)
+        n = words.shape[0]
+        if words.shape != (n, self.m) or actions.shape != (n,):
+            raise ValueError("words must be (n, m) and actions (n,)")
+        if n and not (0 <= actions.min() and actions.max() < self.n_actions
+                      and 0 <= words.min() and words.max() < self.n_classes):
+            raise ValueError("action or word id out of range")
+        self._reserve(n)
+        s = slice(self._n, self._n + n)
+        self._words[s], self._action[s], self._q[s] = words, actions, q
+        _push_many(words, actions, self._n, self._index)
+        self._n += n
+
+    def add_triplets(self, states, actions, q):
+        """Store triplets directly: states (n, K) scores, actions (n,) ints, q (n,) values."""
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        if states.ndim != 2 or states.shape[1] != self.n_classes:
+            raise ValueError(f"states must have shape (n, {self.n_classes})")
+        self._add_words(_top_words_rows(states, self.m), actions, q)
+        return self
+
+    def _action_id(self, action):
+        if not 0 <= action < self.n_actions:  # the kernels do not check bounds
+            raise ValueError(f"action {action} out of range 0..{self.n_actions - 1}")
+        return int(action)
+
+    def neighbours(self, scores, action):
+        """Shortlist of action's index for state `scores`: (item ids int64, sims float64), best first."""
+        n = _knn(_top_words(self._scores(scores), self.m), self._action_id(action), self.k, self._wint,
+                 self._index, self._scratch)
+        return self._scratch[3][:n].copy(), self._scratch[4][:n] / self._sim_scale
+
+    def q_value(self, scores, action):
+        """Q(s, a): mean q of the shortlist, q_init when it is empty."""
+        return _q_action(self._scores(scores), self._action_id(action), self.k, self.q_init, self._wint,
+                         self._index, self._scratch, self._q)
+
+    def q_values(self, scores):
+        """Q(s, a) for every action, (n_actions,) float64."""
+        return _q_all(self._scores(scores), self.k, self.q_init, self._wint, self._index,
+                      self._scratch, self._q)
+
+    def act(self, scores, episode, greedy=False):
+        """Action for state `scores`: random with probability epsilon(episode), else argmax Q."""
+        if not greedy and self._rng.random() < epsilon(episode, self.n_random_episodes):
+            return int(self._rng.integers(self.n_actions))
+        return int(np.argmax(self.q_values(scores)))
+
+    def update(self, s, a, r, s_next, done):
+        """One NNQL step for transition (s, a, r, s_next, done); s_next is unused when done.
+        Returns the q stored with the new triplet."""
+        a = self._action_id(a)
+        s = self._scores(s)
+        s_next = s if done else self._scores(s_next)
+        self._reserve(1)
+        q_new = _update(s, a, float(r), s_next, bool(done), self.alpha, self.gamma, self.q_init,
+                        self.k, self._wint, self._index, self._scratch,
+                        self._words, self._action, self._q, self._n)
+        self._n += 1
+        return q_new
+
+    def learn(self, transitions):
+        """Apply `update` to each (s, a, r, s_next, done) in the given order; returns self."""
+        for s, a, r, s_next, done in transitions:
+            self.update(s, a, r, s_next, done)
+        return self
+
+    def save(self, path):
+        """Write params, triplets and RNG state to an .npz (np.savez, no pickle)."""
+        n = self._n
+        np.savez(path, format_version=np.int64(FORMAT_VERSION),
+                 params=np.array(json.dumps(self.get_params())),
+                 rng_state=np.array(json.dumps(self._rng.bit_generator.state)),
+                 words=self._words[:n], actions=self._action[:n], q=self._q[:n])
+
+    @classmethod
+    def load(cls, path):
+        """Planner saved by `save`; the index is rebuilt by re-inserting items in id order."""
+        with np.load(path, allow_pickle=False) as f:
+            version = int(f["format_version"])
+            if version != FORMAT_VERSION:
+                raise ValueError(f"planner format {version}, expected {FORMAT_VERSION}")
+            planner = cls(**json.loads(str(f["params"])))
+            planner._add_words(f["words"], f["actions"], f["q"])
+            planner._rng.bit_generator.state = json.loads(str(f["rng_state"]))
+        return planner
+
+
+# -------------------------------------------------------------------------------- benchmark
+def _words_to_scores(words, n_classes):
+    scores = np.zeros(n_classes)
+    scores[words] = np.arange(len(words), 0, -1)
+    return scores
+
+
+def _best_us(fn, n, repeats):
+    """Best over `repeats` rounds of the mean time of fn(0..n-1), in us (the machine is shared)."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for i in range(n):
+            fn(i)
+        best = min(best, time.perf_counter() - t0)
+    return best / n * 1e6
+
+
+def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=648, n_actions=9,
+                      posting_cap=64, repeats=5, seed=0):
+    """Query time of the bounded index against a brute-force scan, per database size.
+
+    Each planner holds `size` synthetic PF-like triplets (`_synthetic_words`) spread evenly over
+    the actions; query i asks action i % n_actions. Brute force = a sparse dot product with every
+    stored RR vector of the action (scipy CSR), then the k best. Times are the best of `repeats`
+    rounds. Returns, per size, a dict: size; fill_s (bulk insert, s); index_us_per_query (one
+    Q(s, a) through `q_value`, us); index_us_q_values (all actions through `q_values`, us);
+    brute_us_per_query (us); entries_per_query (posting entries one query scans, <= m *
+    posting_cap); exact_frac (queries whose k best similarities equal brute force's);
+    sim_ratio (mean of summed k best similarities, index / brute force); compile_s (first kernel
+    calls, before any size: compilation or Numba cache load, s).
+    """
+    t0 = time.perf_counter()
+    warm = NNQPlanner(n_actions, n_classes, posting_cap=posting_cap, seed=seed)
+    warm._add_words(_synthetic_words(10, n_classes, warm.m, seed), np.zeros(10), np.zeros(10))
+    warm.q_value(np.ones(n_classes), 0)
+    warm.q_values(np.ones(n_classes))
+    warm.neighbours(np.ones(n_classes), 0)
+    compile_s = time.perf_counter() - t0
+    queries = _synthetic_words(n_queries, n_classes, warm.m, seed + 1)
+    query_scores = [_words_to_scores(w, n_classes) for w in queries]
+    results = []
+    for size in sizes:
+        planner = NNQPlanner(n_actions, n_classes, posting_cap=posting_cap, seed=seed)
+        words = _synthetic_words(size, n_classes, planner.m, seed)
+        actions = np.arange(size) % n_actions
+        t0 = time.perf_counter()
+        planner._add_words(words, actions, np.random.default_rng(seed).standard_normal(size))
+        fill_s = time.perf_counter() - t0
+        csr = []
+        for a in range(n_actions):
+            mine = words[actions == a]
+            data = np.broadcast_to(planner._wint, mine.shape).ravel()
+            csr.append(scipy.sparse.csr_matrix(
+                (data, mine.ravel(), np.arange(0, mine.size + 1, planner.m)), shape=(len(mine), n_classes)))
+
+        def brute(i):
+            qvec = np.zeros(n_classes, np.int64)
+            qvec[queries[i]] = planner._wint
+            sims = csr[i % n_actions] @ qvec
+            best = sims[np.argpartition(-sims, min(planner.k, len(sims)) - 1)[:planner.k]]
+            return np.sort(best[best > 0])[::-1] / planner._sim_scale
+
+        index_us = _best_us(lambda i: planner.q_value(query_scores[i], i % n_actions), n_queries, repeats)
+        all_us = _best_us(lambda i: planner.q_values(query_scores[i]), n_queries, repeats)
+        brute_us = _best_us(brute, n_queries, repeats)
+        count = np.minimum(planner._index[2], planner.posting_cap)
+        entries = np.mean([count[i % n_actions, queries[i]].sum() for i in range(n_queries)])
+        pairs = [(planner.neighbours(query_scores[i], i % n_actions)[1], brute(i)) for i in range(n_queries)]
+        results.append(dict(
+            size=size, fill_s=fill_s, index_us_per_query=index_us, index_us_q_values=all_us,
+            brute_us_per_query=brute_us, entries_per_query=float(entries),
+            exact_frac=float(np.mean([np.array_equal(f, b) for f, b in pairs])),
+            sim_ratio=float(np.mean([f.sum() / b.sum() for f, b in pairs if len(b)])),
+            compile_s=compile_s))
+    return results
