@@ -101,6 +101,51 @@ def cmd_train(args):
           f"-> {train.run_dir(cfg.workspace, cfg.classifier, cfg.classes, args.runs)}/")
 
 
+def cmd_episode(args):
+    """One test episode of Table 1 (``--seed`` = its index), printed and optionally drawn."""
+    from egoloc import viz
+    from egoloc.episode import TABLE1_ACTIONS, Robot
+    from egoloc.experiments import table1
+    from egoloc.experiments.train import load_classifier
+    from egoloc.places import GridPlaces
+    from egoloc.planner import NNQPlanner
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+    import os
+    ws = _workspace(args.name)
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a test-episode index >= 0, got {args.seed}")
+    cfg = table1.Table1Config()
+    try:
+        clf = load_classifier(args.name, args.classifier, root=args.runs)
+    except FileNotFoundError as e:
+        raise UsageError(f"{e} (or `make reproduce`, which trains everything)") from None
+    places = GridPlaces(ws)
+    planner = None
+    if args.mode == "active":
+        path = table1.planner_path(args.table1, args.name, args.classifier)
+        if not os.path.exists(path):
+            raise UsageError(f"no trained planner at {path}; run `make reproduce` first")
+        planner = NNQPlanner.load(path)
+    robot = Robot(ws, places, clf, RRPF(ws, places, cfg.n_particles, seed=cfg.seed), planner,
+                  SegmentationNoise(), TABLE1_ACTIONS, cfg.n_cycles)
+    start, rng = table1.test_episode(ws, cfg, args.seed)
+    res = robot.episode(start, args.mode, rng, record=True)
+    print(f"{ws.name} {args.mode} {args.classifier}, test episode {args.seed}:")
+    for t, c in enumerate(res.cycles):
+        act = TABLE1_ACTIONS[c.action] if c.action >= 0 else None
+        print(f"  t={t + 1} pose ({c.pose[0]:6.2f}, {c.pose[1]:6.2f}, {np.degrees(c.pose[2]):6.1f} deg)"
+              f"  true class {c.true_class:4d}  top-1 {c.top1:4d} "
+              f"{'correct' if c.top1 == c.true_class else 'wrong  '}"
+              + (f"  action (r {act[0]:g} deg, f {act[1]:g} m)" if act else ""))
+    print(f"  reward {res.reward:+.0f}")
+    if args.viz:
+        viz.episode_figure(ws, places, res, TABLE1_ACTIONS, args.viz,
+                           title=f"{ws.name} {args.mode} {args.classifier} episode {args.seed}: "
+                                 f"{'success' if res.success else 'failure'}")
+        print(f"wrote {args.viz}")
+
+
 def cmd_reproduce(args):
     from egoloc.experiments import table1
     table1.main((["--quick"] if args.quick else []) + ["--workers", str(args.workers)])
@@ -155,6 +200,16 @@ def build_parser():
     t.add_argument("--root", default="data", help="dataset folder")
     t.add_argument("--runs", default="runs/train", help="output folder")
     t.set_defaults(func=cmd_train)
+
+    ep = sub.add_parser("episode", help="run and draw one test episode")
+    ep.add_argument("name")
+    ep.add_argument("--mode", choices=("active", "passive", "single"), default="active")
+    ep.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
+    ep.add_argument("--seed", type=int, default=0, help="test-episode index (as in Table 1)")
+    ep.add_argument("--viz", metavar="PNG", help="draw the episode (paper's Fig. 6)")
+    ep.add_argument("--runs", default="runs/train", help="trained classifiers")
+    ep.add_argument("--table1", default="runs/table1", help="trained planners")
+    ep.set_defaults(func=cmd_episode)
 
     rp = sub.add_parser("reproduce", help="the paper's Table 1 -> runs/table1/")
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")

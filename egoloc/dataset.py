@@ -102,7 +102,8 @@ def _unpack(features, node_ptr, boxes, edges, edge_ptr):
 
 def perceive(ws, poses, noise, rng):
     """EgoMaps of poses as the robot perceives them: render, segmentation noise, parse."""
-    return [parse(noise(view, rng)) for view in ws.render_many(poses)]
+    views, ids = ws.render_many(poses, with_ids=True)
+    return [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
 
 
 def build(config, progress=True, chunk=500):

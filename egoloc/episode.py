@@ -84,9 +84,9 @@ class Robot:
         for t in range(n):
             times = {}
             t0 = clock()
-            clean = self.ws.render(*pose)
+            clean, ids = self.ws.render_with_ids(*pose)
             t1 = clock()
-            view = clean if self.noise is None else self.noise(clean, rng)
+            view = clean if self.noise is None else self.noise(clean, rng, ids)
             t2 = clock()
             emap = parse(view)
             rr = reciprocal_ranks(self.classifier.scores(emap))

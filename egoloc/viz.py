@@ -104,3 +104,58 @@ def views_figure(images, titles, path, title=""):
     fig.suptitle(title, fontsize=9)
     label_legend(fig, sorted(present), loc="lower center", ncol=10, fontsize=7)
     save(fig, path)
+
+
+def draw_graph(ax, emap):
+    """Overlay an EgoMap on its view: nodes at bounding-box centres, edges as lines."""
+    if emap.n_nodes == 0:
+        return
+    b = emap.boxes.astype(float)
+    cu, cv = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+    for s, t in emap.edge_index.T:
+        if s < t:
+            ax.plot([cu[s], cu[t]], [cv[s], cv[t]], color="k", lw=0.8, alpha=0.7)
+    ax.scatter(cu, cv, s=40, c=LABEL_COLORS[emap.node_labels] / 255, edgecolors="k", zorder=3)
+
+
+def episode_figure(ws, places, result, actions, path, title=""):
+    """The paper's Fig. 6: each viewpoint's perceived view with its parsed graph (top) and
+    the map with the trajectory so far and the particle cloud after that cycle (bottom)."""
+    cycles = result.cycles
+    n = len(cycles)
+    x0, y0, x1, y1 = ws.extent
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, axes = plt.subplots(2, n, figsize=(3.4 * n, 3.4 + 3.4 * aspect), squeeze=False)
+    centres = places.class_centres()
+    traj = np.array([c.pose for c in cycles])
+    for t, c in enumerate(cycles):
+        ax = axes[0, t]
+        ax.imshow(colorize(c.view), interpolation="nearest")
+        draw_graph(ax, c.emap)
+        ax.set_axis_off()
+        ok = "correct" if c.top1 == c.true_class else "wrong"
+        act = (f"next: rotate {actions[c.action][0]:g} deg, forward {actions[c.action][1]:g} m"
+               if c.action >= 0 else "last viewpoint")
+        ax.set_title(f"t={t + 1}: top-1 {c.top1} ({ok}), true {c.true_class}\n{act}", fontsize=7)
+        ax = axes[1, t]
+        draw_map(ax, ws, rooms=False)
+        p = c.particles[:: max(1, len(c.particles) // 3000)]
+        ax.scatter(p[:, 0], p[:, 1], s=0.5, c="tab:purple", alpha=0.4)
+        ax.plot(traj[:t + 1, 0], traj[:t + 1, 1], "-o", color="red", ms=3, lw=1.2)
+        ax.quiver(c.pose[0], c.pose[1], np.cos(c.pose[2]), np.sin(c.pose[2]), color="red",
+                  scale=12, width=0.01)
+        if c.top1 >= 0:
+            g = centres[c.top1]
+            cm = places.cell_m
+            ax.add_patch(Rectangle((g[0] - cm / 2, g[1] - cm / 2), cm, cm, fill=False,
+                                   ec="blue", lw=1.5))
+            ax.quiver(g[0], g[1], np.cos(g[2]), np.sin(g[2]), color="blue", scale=12,
+                      width=0.01)
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+        ax.tick_params(labelsize=6)
+    fig.suptitle(title + "   (red: robot, purple: particles, blue: top-1 place class)",
+                 fontsize=9)
+    label_legend(fig, [i for i in range(len(LABELS)) if i != LABEL_ID["floor"]],
+                 loc="lower center", ncol=9, fontsize=7)
+    save(fig, path)

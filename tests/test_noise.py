@@ -1,19 +1,26 @@
 import numpy as np
 import pytest
 
+from egoloc import LABEL_ID
+
 from egoloc.workspace.noise import SegmentationNoise, confusion_matrix, mean_iou, pixel_accuracy
 
 
 @pytest.fixture(scope="module")
-def clean_views(presets):
-    return {name: ws.render_many(ws.sample_free_poses(300, np.random.default_rng(0)))
+def views_and_ids(presets):
+    return {name: ws.render_many(ws.sample_free_poses(600, np.random.default_rng(0)), True)
             for name, ws in presets.items()}
 
 
-def test_default_noise_is_pspnet_like_on_every_preset(clean_views):
-    noise = SegmentationNoise(seed=1)
-    for name, views in clean_views.items():
-        noisy = np.stack([noise(v) for v in views])
+@pytest.fixture(scope="module")
+def clean_views(views_and_ids):
+    return {name: v[0] for name, v in views_and_ids.items()}
+
+
+def test_default_noise_is_pspnet_like_on_every_preset(views_and_ids):
+    noise = SegmentationNoise()          # the default every later stage uses
+    for name, (views, ids) in views_and_ids.items():
+        noisy = np.stack([noise(v, None, i) for v, i in zip(views, ids)])
         acc = pixel_accuracy(views, noisy)
         assert 0.78 <= acc <= 0.82, (name, acc)
         assert 0.3 < mean_iou(confusion_matrix(views, noisy)) < 0.75
@@ -36,6 +43,27 @@ def test_noise_is_seeded(clean_views):
     rng = np.random.default_rng(9)
     np.testing.assert_array_equal(SegmentationNoise()(v, np.random.default_rng(9)),
                                   SegmentationNoise(seed=123)(v, rng))
+
+
+def test_objects_are_misread_consistently(presets):
+    """The persistent part: an object misread in one view is misread the same way in
+    another view of it; without box ids only the per-view part acts."""
+    ws = presets["ws801"]
+    noise = SegmentationNoise(seed=4, p_swap=0.0, p_miss=0.0, warp_px=0.0, jitter_px=0.0,
+                              n_blobs=0.0)
+    poses = ws.sample_free_poses(300, np.random.default_rng(2))
+    views, ids = ws.render_many(poses, True)
+    seen = {}
+    # furniture of labels that never touch a same-label neighbour (one box, one region)
+    single = np.isin(ws.boxes[:, 6], [LABEL_ID[k] for k in ("bed", "sofa", "tv", "table",
+                                                             "refrigerator")])
+    for v, i in zip(views, ids):
+        out = noise(v, None, i)
+        for box in np.unique(i[(v != out) & single[i]]):
+            seen.setdefault(int(box), set()).update(np.unique(out[(i == box) & (v != out)]).tolist())
+    assert len(seen) >= 5
+    assert all(len(labels) == 1 for labels in seen.values()), seen
+    assert all((noise(v) == v).all() for v in views[:20])
 
 
 def test_confusions_are_plausible():

@@ -150,3 +150,9 @@ def test_sample_free_poses_are_free_and_seeded(ws801):
     np.testing.assert_array_equal(a, b)
     assert ws801.is_free(a[:, 0], a[:, 1]).all()
     assert ((a[:, 2] >= 0) & (a[:, 2] < 2 * np.pi)).all()
+
+
+def test_sampled_pose_prefixes_do_not_depend_on_n(ws801):
+    a = ws801.sample_free_poses(3, np.random.default_rng(4))
+    b = ws801.sample_free_poses(2000, np.random.default_rng(4))
+    np.testing.assert_array_equal(a, b[:3])

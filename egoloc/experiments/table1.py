@@ -76,8 +76,19 @@ def start_poses(ws, n, seed, stream):
     return ws.sample_free_poses(n, np.random.default_rng([seed, 10 + stream]))
 
 
-def _episode_job(cfg, ws_name, clf_name, data_root, runs_root):
-    """Train the planner of one (workspace, classifier), then test every mode."""
+def planner_path(out, ws_name, clf_name):
+    return os.path.join(out, "planners", f"{ws_name}-{clf_name}.npz")
+
+
+def test_episode(ws, cfg, index):
+    """Start pose and random stream of test episode ``index`` (shared by every mode and
+    classifier, and by ``egoloc episode --seed index``)."""
+    start = start_poses(ws, index + 1, cfg.seed, 1)[index]
+    return start, np.random.default_rng([cfg.seed, 30, index])
+
+
+def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
+    """Train the planner of one (workspace, classifier), save it, then test every mode."""
     from egoloc import workspace
     from egoloc.experiments.train import load_classifier
     from egoloc.episode import Robot, TABLE1_ACTIONS
@@ -101,6 +112,9 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root):
                             episode_index=i, learn=True)
         train_success.append(res.success)
     train_s = time.perf_counter() - t0
+    path = planner_path(out, ws_name, clf_name)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    planner.save(path)
     rows = []
     test_starts = start_poses(ws, cfg.n_test_episodes, cfg.seed, 1)
     for mode in cfg.modes:
@@ -201,7 +215,7 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
         futs = [pool.submit(_classifier_job, config, ws, data_root, runs_root)
                 for ws in config.workspaces]
         clf_metrics = [m for f in tqdm(futs, desc="datasets + classifiers") for m in f.result()]
-        futs = [pool.submit(_episode_job, config, ws, clf, data_root, runs_root)
+        futs = [pool.submit(_episode_job, config, ws, clf, data_root, runs_root, out)
                 for ws in config.workspaces for clf in config.classifiers]
         rows, extra = [], []
         for f in tqdm(futs, desc="planner training + test episodes"):

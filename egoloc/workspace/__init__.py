@@ -67,41 +67,49 @@ class Workspace:
         ys = np.ascontiguousarray(y, dtype=np.float64).ravel()
         return points_free(xs, ys, self.floors, self.obstacles, ROBOT_RADIUS).reshape(np.shape(x))
 
-    def sample_free_poses(self, n, rng):
-        """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi)."""
+    def sample_free_poses(self, n, rng, batch=1024):
+        """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi).
+        Draws fixed-size batches, so the first k poses are the same for every n >= k."""
         x0, y0, x1, y1 = self.extent
-        out = np.empty((0, 3))
-        while len(out) < n:
-            m = 2 * (n - len(out)) + 16
-            xy = rng.uniform((x0, y0), (x1, y1), size=(m, 2))
-            th = rng.uniform(0, 2 * np.pi, size=m)
+        parts, have = [], 0
+        while have < n:
+            xy = rng.uniform((x0, y0), (x1, y1), size=(batch, 2))
+            th = rng.uniform(0, 2 * np.pi, size=batch)
             ok = self.is_free(xy[:, 0], xy[:, 1])
-            out = np.vstack([out, np.column_stack([xy[ok], th[ok]])])
-        return out[:n]
+            parts.append(np.column_stack([xy[ok], th[ok]]))
+            have += int(ok.sum())
+        return np.vstack(parts)[:n] if parts else np.empty((0, 3))
 
     def _render(self, x, y, theta, want_depth):
         cam = self.camera
         labels = np.empty((cam.height, cam.width), np.uint8)
+        ids = np.empty((cam.height, cam.width), np.int32)
         depth = np.empty((cam.height, cam.width) if want_depth else (1, 1), np.float32)
         render_view(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
-                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, depth,
+                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, ids, depth,
                     want_depth)
-        return labels, depth
+        return labels, ids, depth
 
     def render(self, x, y, theta):
         """Clean semantic view (H, W) uint8 of the pose; theta in radians."""
         return self._render(x, y, theta, False)[0]
 
-    def render_many(self, poses):
-        """Clean semantic views (n, H, W) uint8 of (n, 3) poses, rendered in parallel."""
+    def render_with_ids(self, x, y, theta):
+        """Clean labels (H, W) uint8 and the index of the box seen at each pixel (int32)."""
+        return self._render(x, y, theta, False)[:2]
+
+    def render_many(self, poses, with_ids=False):
+        """Clean views (n, H, W) uint8 of (n, 3) poses rendered in parallel (and box ids)."""
         cam = self.camera
         poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
-        return render_views(self.boxes, poses, cam.width, cam.height, cam.focal, cam.eye_z,
-                            self._occ_z[0], self._occ_z[1])
+        labels, ids = render_views(self.boxes, poses, cam.width, cam.height, cam.focal,
+                                   cam.eye_z, self._occ_z[0], self._occ_z[1])
+        return (labels, ids) if with_ids else labels
 
     def render_rgb(self, x, y, theta):
         """Picture for people (H, W, 3) uint8: label colours shaded by distance."""
-        return shade(*self._render(x, y, theta, True))
+        labels, _, depth = self._render(x, y, theta, True)
+        return shade(labels, depth)
 
     def step(self, pose, action, rng=None):
         """Execute action (r deg, f m) from pose (x, y, theta) with actuation noise from ``rng``

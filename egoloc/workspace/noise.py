@@ -3,7 +3,8 @@
 The paper parses the output of a PSPNet (ResNet-50, ADE20K: about 80 % pixel accuracy). Four
 seeded effects imitate its typical errors, each scaled by ``level`` (0 = clean):
 
-1. whole regions given a plausible wrong class (table<->other, sofa<->bed, door<->wall, ...);
+1. whole regions given a plausible wrong class (table<->other, sofa<->bed, door<->wall, ...),
+   the same object consistently so (a segmenter misreads what it sees the same way twice);
 2. small objects missed, swallowed by their surroundings;
 3. ragged, displaced boundaries (a smooth random warp plus fine jitter);
 4. spurious blobs of a wrong class.
@@ -17,9 +18,9 @@ import functools
 
 import cv2
 import numpy as np
-from numba import njit
 
 from egoloc import LABEL_ID, LABELS
+from egoloc.scene_graph import label_regions
 
 _L = LABEL_ID
 # Plausible confusions of each label, as PSPNet makes them on indoor ADE20K scenes.
@@ -36,81 +37,7 @@ CONFUSION = {
     _L["other"]: (_L["table"], _L["wall"], _L["door"], _L["sofa"]),
 }
 SPURIOUS = (_L["other"], _L["wall"], _L["table"], _L["door"])
-
-
-@njit(cache=True)
-def _find(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
-
-
-@njit(cache=True)
-def label_regions(img):
-    """8-connected regions of equal label, by union-find over the runs of each row.
-
-    Returns comp (H, W) int32 region id per pixel, and per region: label, area (px) and
-    bounding box (u0, v0, u1, v1) inclusive, as (n,) and (n, 4) int64 arrays; regions are
-    numbered in raster order of their first pixel.
-    """
-    h, w = img.shape
-    max_runs = h * w
-    r_row = np.empty(max_runs, np.int64)
-    r_u0 = np.empty(max_runs, np.int64)
-    r_u1 = np.empty(max_runs, np.int64)
-    parent = np.empty(max_runs, np.int64)
-    n_runs = 0
-    prev0 = prev1 = 0                       # runs [prev0, prev1) belong to the previous row
-    for v in range(h):
-        row0 = n_runs
-        u = 0
-        while u < w:
-            lab = img[v, u]
-            e = u
-            while e + 1 < w and img[v, e + 1] == lab:
-                e += 1
-            r_row[n_runs], r_u0[n_runs], r_u1[n_runs] = v, u, e
-            parent[n_runs] = n_runs
-            # join runs of the row above with the same label touching [u - 1, e + 1]
-            for j in range(prev0, prev1):
-                if r_u1[j] < u - 1:
-                    continue
-                if r_u0[j] > e + 1:
-                    break
-                if img[v - 1, r_u0[j]] == lab:
-                    a, b = _find(parent, n_runs), _find(parent, j)
-                    if a != b:
-                        parent[max(a, b)] = min(a, b)
-            n_runs += 1
-            u = e + 1
-        prev0, prev1 = row0, n_runs
-    comp = np.empty((h, w), np.int32)
-    ids = np.full(n_runs, -1, np.int64)
-    n = 0
-    for r in range(n_runs):
-        root = _find(parent, r)
-        if ids[root] < 0:
-            ids[root] = n
-            n += 1
-    label = np.empty(n, np.int64)
-    area = np.zeros(n, np.int64)
-    bbox = np.empty((n, 4), np.int64)
-    bbox[:, 0] = w
-    bbox[:, 1] = h
-    bbox[:, 2] = -1
-    bbox[:, 3] = -1
-    for r in range(n_runs):
-        k = ids[_find(parent, r)]
-        v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
-        comp[v, u0:u1 + 1] = k
-        label[k] = img[v, u0]
-        area[k] += u1 - u0 + 1
-        bbox[k, 0] = min(bbox[k, 0], u0)
-        bbox[k, 1] = min(bbox[k, 1], v)
-        bbox[k, 2] = max(bbox[k, 2], u1)
-        bbox[k, 3] = max(bbox[k, 3], v)
-    return comp, label, area, bbox
+STRUCTURE = (_L["wall"], _L["floor"], _L["ceiling"])   # never persistently misread
 
 
 @functools.lru_cache(maxsize=4)
@@ -124,53 +51,81 @@ def _pixel_grid(h, w):
 class SegmentationNoise:
     """Seeded segmentation-noise model; call it on a (H, W) uint8 label view.
 
-    level: error strength, 0 = clean, 1 = calibrated PSPNet-like default.
-    At level 1: a region is relabelled with probability p_swap (times big_px / area for
-    regions over big_px pixels: large surfaces are rarely mistaken whole), a region under
-    small_px pixels is missed with probability p_miss, boundaries move by about warp_px
-    pixels (standard deviation), and on average n_blobs spurious blobs appear.
+    A real segmenter's mistakes are not independent from view to view: the same object,
+    looking the same, tends to be misread the same way. So region relabelling has two parts:
+
+    - persistent: each object (box other than wall, floor, ceiling) of the workspace is,
+      with probability p_object, always seen as one fixed plausible wrong class, decided
+      once per object by ``seed`` (needs the box ids of the view, ``ids``; without them
+      this part is skipped);
+    - transient: any region is relabelled with probability p_swap in a single view.
+
+    Both are scaled by big_px / area for regions over big_px pixels (large surfaces are
+    rarely mistaken whole). Also per view: a region under small_px pixels is missed with
+    probability p_miss, boundaries move by about warp_px pixels (standard deviation), and on
+    average n_blobs spurious blobs appear. ``level`` scales every effect: 0 = clean, 1 = the
+    calibrated PSPNet-like default.
     """
 
-    def __init__(self, level=1.0, seed=0, p_swap=0.3, p_miss=0.3, small_px=1500,
-                 big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=1.6):
+    def __init__(self, level=1.0, seed=0, p_object=0.3, p_swap=0.2, p_miss=0.3,
+                 small_px=1500, big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=1.8,
+                 max_objects=1 << 16):
         if not np.isfinite(level) or level < 0:
             raise ValueError(f"noise level must be a finite number >= 0, got {level}")
         self.level = float(level)
         self.seed = seed
-        self.p_swap, self.p_miss, self.small_px, self.big_px = p_swap, p_miss, small_px, big_px
+        self.p_object, self.p_swap, self.p_miss = p_object, p_swap, p_miss
+        self.small_px, self.big_px = small_px, big_px
         self.warp_px, self.jitter_px, self.n_blobs = warp_px, jitter_px, n_blobs
         self._rng = np.random.default_rng(seed)
+        objects = np.random.default_rng([seed, 1])
+        self._object_u = objects.random(max_objects)       # persistent draw per box index
+        self._object_pick = objects.random(max_objects)    # which wrong class it becomes
 
-    def __call__(self, labels, rng=None):
-        """Perceived labels (H, W) uint8 for clean ``labels``; ``rng`` overrides the model's
-        own seeded generator."""
+    def __call__(self, labels, rng=None, ids=None):
+        """Perceived labels (H, W) uint8 for clean ``labels`` (and the box index seen at each
+        pixel, ``ids``, for the persistent part); ``rng`` overrides the model's own
+        seeded generator for the per-view part."""
         labels = np.asarray(labels, dtype=np.uint8)
         if self.level == 0:
             return labels.copy()
         rng = self._rng if rng is None else rng
+        out = self._regions(labels, ids, rng)
         lv = self.level
-        out = self._regions(labels, rng, min(1.0, self.p_swap * lv), min(1.0, self.p_miss * lv))
         out = self._warp(out, rng, self.warp_px * lv, self.jitter_px * lv)
         self._blobs(out, rng, self.n_blobs * lv)
         return out
 
-    def _regions(self, labels, rng, p_swap, p_miss):
+    def _regions(self, labels, ids, rng):
+        lv = self.level
+        p_object, p_swap, p_miss = (min(1.0, p * lv) for p in
+                                    (self.p_object, self.p_swap, self.p_miss))
         out = labels.copy()
         kernel = np.ones((5, 5), np.uint8)
-        comp, region_label, area, bbox = label_regions(labels)
+        comp, region_label, area, bbox, first = label_regions(labels)
+        flat_ids = None if ids is None else np.asarray(ids).ravel()
         for k in range(len(area)):
             u = rng.random()
             lab = int(region_label[k])
             x0, y0 = max(bbox[k, 0] - 2, 0), max(bbox[k, 1] - 2, 0)   # 2 px margin holds
             x1, y1 = bbox[k, 2] + 3, bbox[k, 3] + 3                   # the region's ring
+            big = min(1.0, self.big_px / area[k])
             if area[k] < self.small_px and u < p_miss:
                 mask = comp[y0:y1, x0:x1] == k
                 ring = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~mask
                 around = labels[y0:y1, x0:x1][ring]
                 if around.size:
                     out[y0:y1, x0:x1][mask] = np.bincount(around, minlength=len(LABELS)).argmax()
-            elif u < p_swap * min(1.0, self.big_px / area[k]):
-                out[y0:y1, x0:x1][comp[y0:y1, x0:x1] == k] = rng.choice(CONFUSION[lab])
+                continue
+            wrong = CONFUSION[lab]
+            obj = -1 if flat_ids is None or lab in STRUCTURE else int(flat_ids[first[k]])
+            if obj >= 0 and self._object_u[obj] < p_object * big:
+                new = wrong[int(self._object_pick[obj] * len(wrong))]
+            elif u < p_swap * big:
+                new = wrong[int(rng.integers(len(wrong)))]
+            else:
+                continue
+            out[y0:y1, x0:x1][comp[y0:y1, x0:x1] == k] = new
         return out
 
     @staticmethod

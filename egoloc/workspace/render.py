@@ -77,9 +77,10 @@ def _view_boxes(boxes, x, y, c, s, half_fov_tan):
 
 @njit(cache=True)
 def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
-                labels, depth, want_depth):
-    """Render one view into ``labels`` (H, W) uint8 and, when ``want_depth``, ``depth``
-    (H, W) float32 (metres along the ray). A box reaching from <= occ_z0 to >= occ_z1 hides
+                labels, ids, depth, want_depth):
+    """Render one view into ``labels`` (H, W) uint8, ``ids`` (H, W) int32 (index of the box
+    seen, -1 for none) and, when ``want_depth``, ``depth`` (H, W) float32 (metres along the
+    ray). A box reaching from <= occ_z0 to >= occ_z1 hides
     everything behind it. Pixels no box covers get label 255 (a workspace that is not
     closed)."""
     c, s = np.cos(theta), np.sin(theta)
@@ -99,8 +100,10 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
     zlo = np.empty(n)
     zhi = np.empty(n)
     lab_of = np.empty(n, np.uint8)
+    id_of = np.empty(n, np.int32)
     zbuf = np.empty(height)
     colour = np.empty(height, np.uint8)
+    hit = np.empty(height, np.int32)
     inv_slope = np.empty(height)
     centre = height / 2 - 0.5          # row whose centre would look straight ahead
     for u in range(width):
@@ -143,12 +146,14 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
                 zlo[k] = zlo[k - 1]
                 zhi[k] = zhi[k - 1]
                 lab_of[k] = lab_of[k - 1]
+                id_of[k] = id_of[k - 1]
                 k -= 1
             t_in[k] = lo
             t_out[k] = hi
             zlo[k] = boxes[b, 2] - eye_z
             zhi[k] = boxes[b, 5] - eye_z
             lab_of[k] = np.uint8(boxes[b, 6])
+            id_of[k] = b
             m += 1
         while m > 0 and t_in[m - 1] > nearest_occ:
             m -= 1
@@ -156,6 +161,7 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
         for v in range(height):
             zbuf[v] = np.inf
             colour[v] = 255
+            hit[v] = -1
             inv_slope[v] = h / (centre - v)
         for k in range(m):
             a, b_out, lo_z, hi_z = t_in[k], t_out[k], zlo[k], zhi[k]
@@ -174,8 +180,10 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
                 if enter <= min(b_out, tz1) and enter < zbuf[v]:
                     zbuf[v] = enter
                     colour[v] = lab_of[k]
+                    hit[v] = id_of[k]
         for v in range(height):
             labels[v, u] = colour[v]
+            ids[v, u] = hit[v]
         if want_depth:
             for v in range(height):
                 slope = (centre - v) / h
@@ -184,14 +192,15 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
 
 @njit(parallel=True)
 def render_views(boxes, poses, width, height, focal, eye_z, occ_z0, occ_z1):
-    """Render many views (n, H, W) uint8 in parallel; each view is independent."""
+    """Render many views in parallel: labels (n, H, W) uint8 and box ids (n, H, W) int32."""
     n = poses.shape[0]
     labels = np.empty((n, height, width), np.uint8)
+    ids = np.empty((n, height, width), np.int32)
     no_depth = np.empty((1, 1), np.float32)
     for i in prange(n):
         render_view(boxes, poses[i, 0], poses[i, 1], poses[i, 2], width, height, focal,
-                    eye_z, occ_z0, occ_z1, labels[i], no_depth, False)
-    return labels
+                    eye_z, occ_z0, occ_z1, labels[i], ids[i], no_depth, False)
+    return labels, ids
 
 
 # One colour per label (RGB, 0-255), in LABELS order.

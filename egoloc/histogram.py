@@ -1,0 +1,87 @@
+"""Semantic-histogram baseline (Guo et al. 2021, as the paper's §4 adapts it).
+
+A map's descriptor counts every 2-hop walk node -> child -> grandchild by its label triple
+(D^3 = 1000 bins, the grandchild may be the node itself), L2-normalised. A view scores each
+class by its best cosine similarity to that class's training views.
+"""
+import numpy as np
+
+from egoloc.scene_graph import N_LABELS, EgoMap
+
+FORMAT_VERSION = 1
+N_BINS = N_LABELS ** 3
+NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
+
+
+def descriptor(emap: EgoMap) -> np.ndarray:
+    """(1000,) float32 L2-normalised counts of 2-hop walks, bin = l(v)*100 + l(c)*10 + l(g)."""
+    src, dst = emap.edge_index
+    lab = emap.node_labels
+    n = emap.n_nodes
+    # into[c, a]: edges a-labelled node -> c; out[c, d]: edges c -> d-labelled node
+    into = np.bincount(dst * N_LABELS + lab[src], minlength=n * N_LABELS).reshape(n, N_LABELS)
+    out = np.bincount(src * N_LABELS + lab[dst], minlength=n * N_LABELS).reshape(n, N_LABELS)
+    child = np.zeros((n, N_LABELS))
+    child[np.arange(n), lab] = 1.0
+    h = np.einsum("ca,cb,cd->abd", into, child, out).reshape(N_BINS).astype(np.float32)
+    norm = np.linalg.norm(h)
+    return h / norm if norm > 0 else h
+
+
+class HistogramClassifier:
+    """Nearest-neighbour place classifier over semantic histograms (cosine similarity)."""
+
+    def __init__(self, n_classes: int):
+        self.n_classes = n_classes
+
+    def fit(self, maps: list[EgoMap], y: np.ndarray) -> "HistogramClassifier":
+        """Store the training descriptors (train_desc_, (n, 1000) float32) and labels."""
+        y = np.asarray(y, np.int64)
+        if len(maps) != len(y):
+            raise ValueError(f"{len(maps)} maps but {len(y)} labels")
+        if len(y) and (y.min() < 0 or y.max() >= self.n_classes):
+            raise ValueError(f"labels must be in 0..{self.n_classes - 1}")
+        desc = np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
+        return self._set(desc, y)
+
+    def _set(self, desc, y):
+        self.train_desc_ = np.asarray(desc, np.float32)
+        self.train_y_ = np.asarray(y, np.int64)
+        order = np.argsort(self.train_y_, kind="stable")
+        self._sorted_t = np.ascontiguousarray(self.train_desc_[order].T)  # (1000, n) by class
+        self._classes, self._starts = np.unique(self.train_y_[order], return_index=True)
+        return self
+
+    def scores(self, emap: EgoMap) -> np.ndarray:
+        """(K,) float64: per class, the best cosine similarity to its training views."""
+        return self._scores(descriptor(emap)[None])[0]
+
+    def scores_batch(self, maps: list[EgoMap]) -> np.ndarray:
+        """(n, K) float64 scores of many maps."""
+        desc = np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
+        return self._scores(desc)
+
+    def _scores(self, desc, chunk=1024):
+        out = np.full((len(desc), self.n_classes), NO_VIEWS)
+        if len(self._classes):
+            for i in range(0, len(desc), chunk):  # bounds the (chunk, n_train) similarities
+                q = desc[i:i + chunk]
+                bins = np.flatnonzero(q.any(axis=0))  # descriptors are sparse: few bins used
+                sim = q[:, bins] @ self._sorted_t[bins]
+                out[i:i + chunk, self._classes] = np.maximum.reduceat(sim, self._starts, axis=1)
+        out[~desc.any(axis=1)] = 0.0  # an empty view ranks every class equally
+        return out
+
+    def save(self, path) -> None:
+        """Write an .npz (no pickles) holding the training set and a format version."""
+        with open(path, "wb") as f:
+            np.savez(f, format_version=FORMAT_VERSION, n_classes=self.n_classes,
+                     train_desc=self.train_desc_, train_y=self.train_y_)
+
+    @classmethod
+    def load(cls, path) -> "HistogramClassifier":
+        with np.load(path, allow_pickle=False) as z:
+            if int(z["format_version"]) != FORMAT_VERSION:
+                raise ValueError(f"{path}: format version {int(z['format_version'])}, "
+                                 f"expected {FORMAT_VERSION}")
+            return cls(int(z["n_classes"]))._set(z["train_desc"], z["train_y"])

@@ -1,0 +1,174 @@
+"""Semantic view -> egocentric topological map (paper §3.2).
+
+Nodes are the connected part regions (8-connectivity) of each label, regions under
+``min_area`` pixels dropped; a node's feature is the one-hot of
+``label * 27 + size * 9 + location`` (270 values); two nodes share an edge when their
+bounding boxes overlap.
+
+Connected components come from a Numba run-length union-find rather than
+``cv2.connectedComponentsWithStats``: the two give the same regions (tested), but OpenCV's
+statistics pass alone costs ~0.4 ms per label on these CPUs, which misses the 2,000 parses/s
+budget several times over.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from egoloc import LABELS
+
+N_LABELS = len(LABELS)
+N_SIZES = 3
+N_LOCATIONS = 9
+N_FEATURES = N_LABELS * N_SIZES * N_LOCATIONS  # 270
+
+
+@dataclass(frozen=True, eq=False)
+class EgoMap:
+    """An egocentric topological map.
+
+    x: (n, 270) float32 one-hot node features; edge_index: (2, m) int64 (source, target),
+    both directions of every undirected edge, no self-loops; node_labels: (n,) int64;
+    boxes: (n, 4) int64 inclusive pixel bounding boxes (u0, v0, u1, v1).
+    """
+    x: np.ndarray
+    edge_index: np.ndarray
+    node_labels: np.ndarray
+    boxes: np.ndarray
+
+    @property
+    def n_nodes(self) -> int:
+        return self.x.shape[0]
+
+    @classmethod
+    def from_features(cls, features, edges=(), boxes=None) -> "EgoMap":
+        """Build a map from node feature ids (n,) and undirected pairs (m, 2) (both directions
+        are added); boxes default to zeros. For tests and synthetic data."""
+        features = np.asarray(features, np.int64).reshape(-1)
+        n = features.size
+        x = np.zeros((n, N_FEATURES), np.float32)
+        x[np.arange(n), features] = 1.0
+        pairs = np.asarray(edges, np.int64).reshape(-1, 2)
+        edge_index = np.concatenate([pairs.T, pairs.T[::-1]], axis=1)
+        if boxes is None:
+            boxes = np.zeros((n, 4), np.int64)
+        return cls(x, edge_index, features // (N_SIZES * N_LOCATIONS), np.asarray(boxes, np.int64))
+
+
+@njit(cache=True)
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True)
+def label_regions(img):
+    """8-connected regions of equal label, by union-find over the runs of each row.
+
+    Returns comp (H, W) int32 region id per pixel, and per region: label, area (px),
+    bounding box (u0, v0, u1, v1) inclusive and first pixel (flat index v * W + u), as (n,),
+    (n,), (n, 4) and (n,) int64 arrays; regions are numbered in raster order of their first
+    pixel.
+    """
+    h, w = img.shape
+    max_runs = h * w
+    r_row = np.empty(max_runs, np.int64)
+    r_u0 = np.empty(max_runs, np.int64)
+    r_u1 = np.empty(max_runs, np.int64)
+    parent = np.empty(max_runs, np.int64)
+    n_runs = 0
+    prev0 = prev1 = 0                       # runs [prev0, prev1) belong to the previous row
+    for v in range(h):
+        row0 = n_runs
+        u = 0
+        while u < w:
+            lab = img[v, u]
+            e = u
+            while e + 1 < w and img[v, e + 1] == lab:
+                e += 1
+            r_row[n_runs], r_u0[n_runs], r_u1[n_runs] = v, u, e
+            parent[n_runs] = n_runs
+            # join runs of the row above with the same label touching [u - 1, e + 1]
+            for j in range(prev0, prev1):
+                if r_u1[j] < u - 1:
+                    continue
+                if r_u0[j] > e + 1:
+                    break
+                if img[v - 1, r_u0[j]] == lab:
+                    a, b = _find(parent, n_runs), _find(parent, j)
+                    if a != b:
+                        parent[max(a, b)] = min(a, b)
+            n_runs += 1
+            u = e + 1
+        prev0, prev1 = row0, n_runs
+    comp = np.empty((h, w), np.int32)
+    ids = np.full(n_runs, -1, np.int64)
+    n = 0
+    first = np.empty(n_runs, np.int64)
+    for r in range(n_runs):
+        root = _find(parent, r)
+        if ids[root] < 0:           # the root is the set's first run in raster order
+            ids[root] = n
+            first[n] = r_row[r] * w + r_u0[r]
+            n += 1
+    label = np.empty(n, np.int64)
+    area = np.zeros(n, np.int64)
+    bbox = np.empty((n, 4), np.int64)
+    bbox[:, 0] = w
+    bbox[:, 1] = h
+    bbox[:, 2] = -1
+    bbox[:, 3] = -1
+    for r in range(n_runs):
+        k = ids[_find(parent, r)]
+        v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
+        comp[v, u0:u1 + 1] = k
+        label[k] = img[v, u0]
+        area[k] += u1 - u0 + 1
+        bbox[k, 0] = min(bbox[k, 0], u0)
+        bbox[k, 1] = min(bbox[k, 1], v)
+        bbox[k, 2] = max(bbox[k, 2], u1)
+        bbox[k, 3] = max(bbox[k, 3], v)
+    return comp, label, area, bbox, first[:n]
+
+
+def parse(labels: np.ndarray, min_area: int = 100) -> EgoMap:
+    """Parse an (H, W) semantic view (label ids 0..9) into an EgoMap; regions with fewer than
+    ``min_area`` pixels are dropped. Nodes are ordered by label, then by the raster position
+    of each region's first pixel."""
+    labels = np.asarray(labels)
+    if labels.ndim != 2:
+        raise ValueError(f"labels must be a 2-D (H, W) array, got shape {labels.shape}")
+    if labels.dtype != np.uint8:
+        if not np.issubdtype(labels.dtype, np.integer):
+            raise ValueError(f"labels must be integer label ids, got dtype {labels.dtype}")
+        if labels.size and (labels.min() < 0 or labels.max() >= N_LABELS):
+            raise ValueError(f"labels must be in 0..{N_LABELS - 1}, "
+                             f"got {labels.min()}..{labels.max()}")
+        labels = labels.astype(np.uint8)
+    H, W = labels.shape
+    if labels.size and labels.max() >= N_LABELS:
+        raise ValueError(f"labels must be in 0..{N_LABELS - 1}, got {labels.max()}")
+    _, region_label, area, bbox, _ = label_regions(np.ascontiguousarray(labels))
+    keep = np.nonzero(area >= min_area)[0]
+    keep = keep[np.argsort(region_label[keep], kind="stable")]
+    lab = region_label[keep]
+    u0, v0, u1, v1 = bbox[keep].T
+
+    # size: bbox area S against S_o = H W / 16; integer arithmetic, no rounding
+    s16 = 16 * (u1 - u0 + 1) * (v1 - v0 + 1)
+    size = (s16 >= H * W).astype(np.int64) + (s16 >= 6 * H * W)
+    # location: bbox centre ((u0 + u1 + 1) / 2 in pixel-edge coordinates) in a 3x3 grid
+    col = 3 * (u0 + u1 + 1) // (2 * W)
+    row = 3 * (v0 + v1 + 1) // (2 * H)
+    features = lab * (N_SIZES * N_LOCATIONS) + size * N_LOCATIONS + row * 3 + col
+
+    n = len(keep)
+    x = np.zeros((n, N_FEATURES), np.float32)
+    x[np.arange(n), features] = 1.0
+    overlap = ((u0[:, None] <= u1[None, :]) & (u0[None, :] <= u1[:, None])
+               & (v0[:, None] <= v1[None, :]) & (v0[None, :] <= v1[:, None]))
+    np.fill_diagonal(overlap, False)
+    edge_index = np.stack(np.nonzero(overlap)).astype(np.int64).reshape(2, -1)
+    return EgoMap(x, edge_index, lab.copy(), bbox[keep])

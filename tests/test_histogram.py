@@ -1,0 +1,113 @@
+import numpy as np
+import pytest
+
+from egoloc.histogram import HistogramClassifier, descriptor
+from egoloc.scene_graph import EgoMap, parse
+
+
+def label_map(labels, edges):
+    """A map whose node i has label labels[i] (size 0, location 0)."""
+    return EgoMap.from_features(np.asarray(labels) * 27, edges)
+
+
+def test_path_of_three_distinct_labels():
+    # path 0-1-2, labels 1-2-3; 2-hop walks: 0>1>0 0>1>2 1>0>1 1>2>1 2>1>0 2>1>2
+    h = descriptor(label_map([1, 2, 3], [(0, 1), (1, 2)]))
+    expected = np.zeros(1000)
+    expected[[121, 123, 212, 232, 321, 323]] = 1 / np.sqrt(6)
+    assert h.dtype == np.float32 and h.shape == (1000,)
+    np.testing.assert_allclose(h, expected, atol=1e-7)
+
+
+def test_path_with_repeated_labels():
+    # labels 3-5-3: walks via the middle node give (3,5,3) four times, via the ends (5,3,5) twice
+    h = descriptor(label_map([3, 5, 3], [(0, 1), (1, 2)]))
+    expected = np.zeros(1000)
+    expected[353], expected[535] = 4 / np.sqrt(20), 2 / np.sqrt(20)
+    np.testing.assert_allclose(h, expected, atol=1e-7)
+
+
+def test_random_graph_against_walk_loops():
+    rng = np.random.default_rng(0)
+    labels = rng.integers(0, 10, 12)
+    pairs = [(i, j) for i in range(12) for j in range(i + 1, 12) if rng.random() < 0.3]
+    m = label_map(labels, pairs)
+    nbrs = [[] for _ in range(12)]
+    for s, d in m.edge_index.T:
+        nbrs[s].append(d)
+    counts = np.zeros(1000)
+    for v in range(12):
+        for c in nbrs[v]:
+            for g in nbrs[c]:
+                counts[labels[v] * 100 + labels[c] * 10 + labels[g]] += 1
+    np.testing.assert_allclose(descriptor(m), counts / np.linalg.norm(counts), atol=1e-6)
+
+
+def test_scores_best_cosine_per_class():
+    a = label_map([1, 2, 3], [(0, 1), (1, 2)])
+    b = label_map([3, 5, 3], [(0, 1), (1, 2)])
+    c = label_map([1, 2], [(0, 1)])          # walks (1,2,1) and (2,1,2)
+    clf = HistogramClassifier(4).fit([a, b, c], [2, 0, 2])
+    s = clf.scores(c)
+    # cos(c, a) = 2 / (sqrt 2 sqrt 6) = 1/sqrt 3; cos(c, c) = 1; cos(c, b) = 0; class 1, 3 empty
+    np.testing.assert_allclose(s, [0.0, -1.0, 1.0, -1.0], atol=1e-6)
+    np.testing.assert_allclose(clf.scores(a), [0.0, -1.0, 1.0, -1.0], atol=1e-6)
+    assert clf.scores(a).dtype == np.float64
+    np.testing.assert_allclose(clf.scores_batch([a, b, c]),
+                               np.stack([clf.scores(m) for m in (a, b, c)]))
+    assert clf.train_desc_.shape == (3, 1000) and clf.train_y_.tolist() == [2, 0, 2]
+    np.testing.assert_allclose(HistogramClassifier(4).fit([a], [1]).scores(c)[1], 1 / np.sqrt(3),
+                               atol=1e-6)
+
+
+def test_empty_map_and_lone_node_rank_uniformly():
+    a = label_map([1, 2, 3], [(0, 1), (1, 2)])
+    clf = HistogramClassifier(3).fit([a], [1])
+    empty = parse(np.zeros((16, 16), np.uint8))   # one 256-px wall region, no edges
+    assert empty.n_nodes == 1 and not descriptor(empty).any()
+    for m in (empty, label_map([], [])):
+        assert clf.scores(m).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_save_load_round_trip(tmp_path):
+    a = label_map([1, 2, 3], [(0, 1), (1, 2)])
+    b = label_map([3, 5, 3], [(0, 1), (1, 2)])
+    clf = HistogramClassifier(3).fit([a, b], [2, 0])
+    clf.save(tmp_path / "hist.npz")
+    back = HistogramClassifier.load(tmp_path / "hist.npz")
+    assert back.n_classes == 3
+    np.testing.assert_array_equal(back.scores_batch([a, b]), clf.scores_batch([a, b]))
+
+
+def test_rejects_bad_labels():
+    with pytest.raises(ValueError, match="0..2"):
+        HistogramClassifier(3).fit([label_map([1], [])], [3])
+
+
+def synthetic(n, n_classes, rng):
+    """Each class is a random 8-node graph; a sample drops nodes (p 0.2), adds two random
+    nodes with random edges, and shuffles the node order."""
+    protos = [(rng.integers(0, 270, 8), np.triu(rng.random((8, 8)) < 0.4, 1))
+              for _ in range(n_classes)]
+    maps, y = [], rng.integers(0, n_classes, n)
+    for c in y:
+        feat, adj = protos[c]
+        keep = rng.random(8) > 0.2
+        feat = np.concatenate([feat[keep], rng.integers(0, 270, 2)])
+        k = len(feat)
+        a = np.zeros((k, k), bool)
+        a[:k - 2, :k - 2] = adj[np.ix_(keep, keep)]
+        a[-2:, :] |= rng.random((2, k)) < 0.3
+        a = np.triu(a | a.T, 1)
+        perm = rng.permutation(k)
+        inv = np.argsort(perm)
+        maps.append(EgoMap.from_features(feat[perm], inv[np.argwhere(a)]))
+    return maps, y
+
+
+def test_learns_synthetic_places():
+    rng = np.random.default_rng(0)
+    maps, y = synthetic(300, 6, rng)
+    clf = HistogramClassifier(6).fit(maps[:200], y[:200])
+    acc = np.mean(clf.scores_batch(maps[200:]).argmax(axis=1) == y[200:])
+    assert acc > 0.8, acc  # chance is 1/6
