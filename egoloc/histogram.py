@@ -53,8 +53,17 @@ class HistogramClassifier:
         return self
 
     def scores(self, emap: EgoMap) -> np.ndarray:
-        """(K,) float64: per class, the best cosine similarity to its training views."""
-        return self._scores(descriptor(emap)[None])[0]
+        """(K,) float64: per class, the best cosine similarity to its training views.
+        Single views are sparse (a few dozen bins), so only their non-zero bins are read."""
+        d = descriptor(emap)
+        nz = np.flatnonzero(d)
+        out = np.full(self.n_classes, NO_VIEWS)
+        if len(nz) == 0:
+            out[:] = 0.0
+        elif len(self._classes):
+            sim = d[nz] @ self._sorted_t[nz]
+            out[self._classes] = np.maximum.reduceat(sim, self._starts)
+        return out
 
     def scores_batch(self, maps: list[EgoMap]) -> np.ndarray:
         """(n, K) float64 scores of many maps."""

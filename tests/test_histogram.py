@@ -111,3 +111,15 @@ def test_learns_synthetic_places():
     clf = HistogramClassifier(6).fit(maps[:200], y[:200])
     acc = np.mean(clf.scores_batch(maps[200:]).argmax(axis=1) == y[200:])
     assert acc > 0.8, acc  # chance is 1/6
+
+
+def test_sparse_single_view_path_equals_dense_batch():
+    rng = np.random.default_rng(8)
+    maps = []
+    for _ in range(300):
+        n = int(rng.integers(1, 8))
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.4]
+        maps.append(label_map(rng.integers(0, 10, n).tolist(), pairs))
+    clf = HistogramClassifier(20).fit(maps[:200], rng.integers(0, 20, 200))
+    single = np.stack([clf.scores(m) for m in maps[200:]])
+    np.testing.assert_allclose(single, clf.scores_batch(maps[200:]), atol=1e-6)
