@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from egoloc.episode import TABLE1_ACTIONS, Robot
+from egoloc.histogram import HistogramClassifier
+from egoloc.places import GridPlaces
+from egoloc.planner import NNQPlanner
+from egoloc.rrpf import RRPF
+from egoloc.scene_graph import parse
+from egoloc.workspace import SegmentationNoise
+
+
+@pytest.fixture(scope="module")
+def robot_parts(presets):
+    """ws806 with a histogram classifier fitted on 600 perceived views."""
+    ws = presets["ws806"]
+    places = GridPlaces(ws)
+    poses = ws.sample_free_poses(600, np.random.default_rng(0))
+    views, ids = ws.render_many(poses, True)
+    noise = SegmentationNoise()
+    rng = np.random.default_rng(1)
+    maps = [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
+    clf = HistogramClassifier(places.n_classes).fit(maps, places.classify(poses))
+    return ws, places, clf
+
+
+def make_robot(parts, seed=0):
+    ws, places, clf = parts
+    return Robot(ws, places, clf, RRPF(ws, places, 2000, seed=seed),
+                 NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=seed),
+                 SegmentationNoise(), TABLE1_ACTIONS)
+
+
+def run(robot, mode, n=6, learn=False):
+    starts = robot.ws.sample_free_poses(n, np.random.default_rng(5))
+    return [robot.episode(p, mode, np.random.default_rng([3, i]), i, learn=learn)
+            for i, p in enumerate(starts)]
+
+
+def test_same_seed_gives_identical_episodes(robot_parts):
+    a = run(make_robot(robot_parts), "active", learn=True)
+    b = run(make_robot(robot_parts), "active", learn=True)
+    for ea, eb in zip(a, b):
+        assert ea.reward == eb.reward
+        for ca, cb in zip(ea.cycles, eb.cycles):
+            np.testing.assert_array_equal(ca.pose, cb.pose)
+            assert (ca.top1, ca.action) == (cb.top1, cb.action)
+
+
+def test_episode_lengths_rewards_and_learning(robot_parts):
+    robot = make_robot(robot_parts)
+    for mode, length in (("active", 4), ("passive", 4), ("single", 1)):
+        for ep in run(robot, mode, learn=mode == "active"):
+            assert len(ep.cycles) == length
+            last = ep.cycles[-1]
+            assert ep.reward == (1.0 if last.top1 == last.true_class else -1.0)
+            assert last.action == -1 and all(0 <= c.action < 9 for c in ep.cycles[:-1])
+            assert robot.ws.is_free(last.pose[0], last.pose[1])
+    # 6 learning episodes x 3 transitions, each stored as one triplet
+    assert robot.planner.n_items == 18
+
+
+def test_bad_mode_is_refused(robot_parts):
+    with pytest.raises(ValueError, match="active, passive, single"):
+        make_robot(robot_parts).episode(np.zeros(3), "greedy", np.random.default_rng(0))
