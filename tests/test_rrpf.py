@@ -1,0 +1,228 @@
+import math
+from bisect import bisect_left, bisect_right
+from itertools import accumulate
+
+import numpy as np
+import pytest
+
+from egoloc import rrpf
+from egoloc.gcn import reciprocal_ranks
+from egoloc.places import GridPlaces
+
+
+@pytest.fixture(scope="module")
+def places(ws801):
+    return GridPlaces(ws801)
+
+
+def plain_class(ws, places, x, y, theta):
+    """Class of a pose written plainly: occupied where the free raster says so (or off it),
+    else grid cell and heading bin as places.classify defines them."""
+    x0, y0 = ws.raster_origin
+    ix, iy = math.floor((x - x0) / ws.raster_res), math.floor((y - y0) / ws.raster_res)
+    ny, nx = ws.free_map.shape
+    if not (0 <= ix < nx and 0 <= iy < ny) or not ws.free_map[iy, ix]:
+        return -1
+    cx = math.floor((x - places.origin[0]) / places.cell_m)
+    cy = math.floor((y - places.origin[1]) / places.cell_m)
+    b = min(int((theta % (2 * math.pi)) / places.bin_rad), places.n_bins - 1)
+    return int(places.cell_table[cy, cx]) * places.n_bins + b
+
+
+def plain_cycle(ws, places, parts, rot, fwd, rot_sd, fwd_sd, rough, z, rr, weight, tau, carry,
+                u0):
+    """Algorithm 1, one cycle, transcribed plainly: parts is a list of [x, y, theta, score].
+    Returns (moved parts, their classes, resampled parts, their classes)."""
+    n = len(parts)
+    moved, classes = [], []
+    for i, (x, y, th, sc) in enumerate(parts):
+        th = th + rot + rot_sd * z[i]
+        f = fwd + fwd_sd * z[n + i]
+        x = x + f * math.cos(th) + rough * z[2 * n + i]
+        y = y + f * math.sin(th) + rough * z[3 * n + i]
+        moved.append([x, y, th, sc])
+        classes.append(plain_class(ws, places, x, y, th))
+    for p, k in zip(moved, classes):
+        inc = rr[k] if k >= 0 else 0.0
+        p[3] = p[3] + inc if carry else inc
+    top = max([p[3] for p, k in zip(moved, classes) if k >= 0], default=0.0)
+    w = []
+    for p, k in zip(moved, classes):
+        f = {0: p[3], 1: p[3] ** 2, 2: math.exp((p[3] - top) / tau),
+             3: rr[k] if k >= 0 else 0.0}[weight]
+        w.append(f if k >= 0 else 0.0)
+    cum = list(accumulate(w))
+    total = cum[-1]
+    last = bisect_left(cum, total)
+    picks = [min(bisect_right(cum, (u0 + j) * (total / n)), last) for j in range(n)]
+    return moved, classes, [list(moved[i]) for i in picks], [classes[i] for i in picks]
+
+
+@pytest.mark.parametrize("weight, carry, rot", [(1, True, math.pi / 2), (0, False, -0.4),
+                                                (2, True, math.pi / 6), (3, True, 2.0)])
+def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot):
+    pf = rrpf.RRPF(ws801, places, n_particles=400, seed=1)
+    rng = np.random.default_rng(2)
+    st = pf.state()
+    score = rng.uniform(0, 2, pf.n)
+    theta = np.arctan2(st["s"], st["c"])
+    parts = [list(p) for p in zip(st["x"], st["y"], theta, score)]
+    fwd, rot_sd, fwd_sd, rough = 0.8, 0.035 + 0.05 * abs(rot), 0.02 + 0.1 * 0.8, 0.05
+    z, u0 = rng.standard_normal(4 * pf.n, dtype=np.float32), 0.37
+    rr = reciprocal_ranks(rng.standard_normal(pf.n_classes))
+    moved, classes, picked, picked_cls = plain_cycle(
+        ws801, places, parts, rot, fwd, rot_sd, fwd_sd, rough, z.tolist(), rr.tolist(), weight,
+        0.25, carry, u0)
+
+    P = np.vstack([st["x"], st["y"], st["c"], st["s"], score])
+    cls = np.empty(pf.n, np.int32)
+    rrpf.predict_kernel(P, cls, math.cos(rot), math.sin(rot), rot_sd, fwd, fwd_sd, rough, z,
+                        *pf.geometry)
+    m = np.array(moved)
+    np.testing.assert_allclose(P[0], m[:, 0], atol=1e-9)
+    np.testing.assert_allclose(P[1], m[:, 1], atol=1e-9)
+    np.testing.assert_allclose(P[2], np.cos(m[:, 2]), atol=1e-9)
+    np.testing.assert_allclose(P[3], np.sin(m[:, 2]), atol=1e-9)
+    np.testing.assert_array_equal(cls, classes)
+    assert 0 < (cls < 0).sum() < pf.n        # some particles did land in occupied space
+
+    Q, cls_out, pooled = np.empty_like(P), np.empty_like(cls), np.empty(pf.n_classes)
+    total = rrpf.update_kernel(P, Q, cls, cls_out, rr, weight, 0.25, carry, u0, pooled)
+    assert total > 0
+    q = np.array(picked)
+    np.testing.assert_array_equal(cls_out, picked_cls)
+    np.testing.assert_allclose(Q[0], q[:, 0], atol=1e-9)
+    np.testing.assert_allclose(Q[1], q[:, 1], atol=1e-9)
+    np.testing.assert_allclose(Q[2], np.cos(q[:, 2]), atol=1e-9)
+    np.testing.assert_allclose(Q[4], q[:, 3], atol=1e-12)
+    assert (cls_out >= 0).all()              # occupied particles never survive
+    ref = np.zeros(pf.n_classes)
+    for k, sc in zip(picked_cls, q[:, 3]):
+        ref[k] = max(ref[k], sc)
+    np.testing.assert_array_equal(pooled, ref)
+
+
+def test_small_turn_is_exact_enough():
+    for delta in np.linspace(-0.55, 0.55, 111):
+        c, s = rrpf.turn(math.cos(0.3), math.sin(0.3), math.cos(1.1), math.sin(1.1), delta)
+        assert abs(math.atan2(s, c) - (1.4 + delta)) < 1e-9
+        assert abs(c * c + s * s - 1.0) < 1e-15
+
+
+def test_heading_bin_equals_classify(ws801, places):
+    rng = np.random.default_rng(0)
+    poses = ws801.sample_free_poses(20_000, rng)
+    poses[:1200, 2] = (np.arange(1200) % 12 + 0.5) * places.bin_rad   # bin centres
+    poses[1200:2400, 2] = rng.uniform(-20, 20, 1200)                  # unwrapped angles
+    pf = rrpf.RRPF(ws801, places, n_particles=1, seed=0)
+    P = np.vstack([poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]),
+                   np.zeros(len(poses))])
+    cls = np.empty(len(poses), np.int32)
+    rrpf.classify_kernel(P, cls, *pf.geometry)
+    ref = places.classify(poses)
+    free = ref >= 0
+    free[free] = ws801.free_map[((poses[free, 1] - ws801.raster_origin[1]) / 0.05).astype(int),
+                                ((poses[free, 0] - ws801.raster_origin[0]) / 0.05).astype(int)]
+    assert free.mean() > 0.9
+    np.testing.assert_array_equal(cls[free], ref[free])
+    np.testing.assert_array_equal(cls[~free], -1)   # conservatively occupied raster cells
+
+
+def run_episode(ws, places, pf, rng, peaked=True):
+    """4 views along a random trajectory; rr peaked at the true class. Returns (top-1 hit,
+    fraction of particles free by the exact test after each update)."""
+    pose = ws.sample_free_poses(1, rng)[0]
+    pf.reset()
+    free = []
+    for t in range(4):
+        if t:
+            pose, info = ws.step(pose, rrpf.ACTIONS[rng.integers(len(rrpf.ACTIONS))], rng)
+            pf.predict(info)
+        truth = int(places.classify(pose)[0])
+        scores = rng.standard_normal(places.n_classes)
+        scores[truth] += 10.0 if peaked else 0.0
+        pf.update(reciprocal_ranks(scores))
+        st = pf.state()
+        free.append(ws.is_free(st["x"], st["y"]).mean())
+    return pf.top1() == truth, free
+
+
+@pytest.fixture(scope="module")
+def episodes(ws801, places):
+    pf = rrpf.RRPF(ws801, places, seed=0)
+    rng = np.random.default_rng(11)
+    return [run_episode(ws801, places, pf, rng) for _ in range(20)]
+
+
+def test_true_ranking_gives_true_top1(episodes):
+    hits = np.mean([hit for hit, _ in episodes])
+    assert hits >= 0.9, hits
+
+
+def test_particles_end_in_free_space(episodes):
+    assert min(min(free) for _, free in episodes) == 1.0
+
+
+def test_all_occupied_reinitialises(ws801, places):
+    pf = rrpf.RRPF(ws801, places, n_particles=2000, seed=0)
+    pf.predict((0.0, 100.0))                  # drives every particle off the map
+    assert (pf.state()["cls"] == -1).all()
+    pf.update(np.full(places.n_classes, 0.5))
+    st = pf.state()
+    assert pf.n_reinit == 1
+    assert ws801.is_free(st["x"], st["y"]).all()
+    np.testing.assert_allclose(st["score"], 0.5)
+
+
+def test_same_seed_same_particles(ws801, places):
+    rng = np.random.default_rng(4)
+    rrs = [reciprocal_ranks(rng.standard_normal(places.n_classes)) for _ in range(3)]
+    states = []
+    for seed in (5, 5, 6):
+        pf = rrpf.RRPF(ws801, places, n_particles=3000, seed=seed)
+        for rr in rrs:
+            pf.predict((0.5, 0.5))
+            pf.update(rr)
+        states.append(pf.state())
+    for key in states[0]:
+        np.testing.assert_array_equal(states[0][key], states[1][key])
+    assert not np.array_equal(states[0]["x"], states[2]["x"])
+
+
+def test_class_scores_is_max_pool(ws801, places):
+    pf = rrpf.RRPF(ws801, places, n_particles=5000, seed=2)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        pf.predict((rng.uniform(-3, 3), 0.5))
+        pf.update(reciprocal_ranks(rng.standard_normal(places.n_classes)))
+    st = pf.state()
+    ref = np.zeros(places.n_classes)
+    for k, sc in zip(st["cls"], st["score"]):
+        ref[k] = max(ref[k], sc)
+    pooled = pf.class_scores()
+    np.testing.assert_array_equal(pooled, ref)
+    assert (pooled > 0).sum() == len(np.unique(st["cls"]))
+    assert pf.top1() == int(np.argmax(ref))
+
+
+def test_numpy_peer_matches_kernels(ws801, places):
+    rng = np.random.default_rng(8)
+    filters = [cls(ws801, places, n_particles=3000, seed=9, weight="exp")
+               for cls in (rrpf.RRPF, rrpf.NumpyRRPF)]
+    for _ in range(4):
+        odo, rr = (rng.uniform(-3, 3), 0.6), reciprocal_ranks(rng.standard_normal(
+            places.n_classes))
+        for pf in filters:
+            pf.predict(odo)
+            pf.update(rr)
+    a, b = (pf.state() for pf in filters)
+    np.testing.assert_array_equal(a["cls"], b["cls"])
+    for key in ("x", "y", "c", "s", "score"):
+        np.testing.assert_allclose(a[key], b[key], atol=1e-9)
+    np.testing.assert_allclose(filters[0].class_scores(), filters[1].class_scores(),
+                               atol=1e-12)
+
+
+def test_fusion_beats_single_view():
+    acc = rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
+    assert acc["default"] >= acc["single view"] + 0.1, acc
