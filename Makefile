@@ -30,6 +30,9 @@ demo: venv
 reproduce: venv
 	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick)
 
+bench: venv
+	$(PY) -m egoloc bench
+
 clean:
 	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +
 	rm -rf .numba_cache .pytest_cache

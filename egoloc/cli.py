@@ -146,6 +146,11 @@ def cmd_episode(args):
         print(f"wrote {args.viz}")
 
 
+def cmd_bench(args):
+    from egoloc.experiments import bench
+    bench.main()
+
+
 def cmd_reproduce(args):
     from egoloc.experiments import table1
     table1.main((["--quick"] if args.quick else []) + ["--workers", str(args.workers)])
@@ -215,6 +220,9 @@ def build_parser():
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
     rp.add_argument("--workers", type=int, default=2, help="worker processes")
     rp.set_defaults(func=cmd_reproduce)
+
+    b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
+    b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="maps and views of the five presets")
     d.add_argument("-o", "--output", default="runs/demo")
