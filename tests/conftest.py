@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from egoloc import workspace
+from egoloc.scene_graph import EgoMap
 
 
 @pytest.fixture(scope="session")
@@ -16,3 +17,30 @@ def ws801(presets):
     ws = presets["ws801"]
     ws.render(*ws.sample_free_poses(1, np.random.default_rng(0))[0])   # compile the renderer
     return ws
+
+
+def _synthetic(n, n_classes, rng):
+    """Each class is a random 8-node graph; a sample drops nodes (p 0.2), adds two random
+    nodes with random edges, and shuffles the node order."""
+    protos = [(rng.integers(0, 270, 8), np.triu(rng.random((8, 8)) < 0.4, 1))
+              for _ in range(n_classes)]
+    maps, y = [], rng.integers(0, n_classes, n)
+    for c in y:
+        feat, adj = protos[c]
+        keep = rng.random(8) > 0.2
+        feat = np.concatenate([feat[keep], rng.integers(0, 270, 2)])
+        k = len(feat)
+        a = np.zeros((k, k), bool)
+        a[:k - 2, :k - 2] = adj[np.ix_(keep, keep)]
+        a[-2:, :] |= rng.random((2, k)) < 0.3
+        a = np.triu(a | a.T, 1)
+        perm = rng.permutation(k)
+        inv = np.argsort(perm)
+        maps.append(EgoMap.from_features(feat[perm], inv[np.argwhere(a)]))
+    return maps, y
+
+
+@pytest.fixture(scope="session")
+def synthetic_places():
+    """300 synthetic ego-maps of 6 learnable classes (maps, y)."""
+    return _synthetic(300, 6, np.random.default_rng(0))

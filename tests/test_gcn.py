@@ -12,27 +12,6 @@ def random_map(rng, n, p=0.3):
     return EgoMap.from_features(rng.integers(0, 270, n), pairs)
 
 
-def synthetic(n, n_classes, rng):
-    """Each class is a random 8-node graph; a sample drops nodes (p 0.2), adds two random
-    nodes with random edges, and shuffles the node order."""
-    protos = [(rng.integers(0, 270, 8), np.triu(rng.random((8, 8)) < 0.4, 1))
-              for _ in range(n_classes)]
-    maps, y = [], rng.integers(0, n_classes, n)
-    for c in y:
-        feat, adj = protos[c]
-        keep = rng.random(8) > 0.2
-        feat = np.concatenate([feat[keep], rng.integers(0, 270, 2)])
-        k = len(feat)
-        a = np.zeros((k, k), bool)
-        a[:k - 2, :k - 2] = adj[np.ix_(keep, keep)]
-        a[-2:, :] |= rng.random((2, k)) < 0.3
-        a = np.triu(a | a.T, 1)
-        perm = rng.permutation(k)
-        inv = np.argsort(perm)
-        maps.append(EgoMap.from_features(feat[perm], inv[np.argwhere(a)]))
-    return maps, y
-
-
 @pytest.fixture(scope="module", params=["mean", "sum+mean"])
 def clf(request):
     """An untrained (freshly initialised) classifier with non-zero biases."""
@@ -132,9 +111,8 @@ def test_checkpoint_round_trip(clf, tmp_path):
     np.testing.assert_array_equal(back.scores(maps[1]), clf.scores(maps[1]))
 
 
-def test_learns_synthetic_places_deterministically():
-    rng = np.random.default_rng(0)
-    maps, y = synthetic(300, 6, rng)
+def test_learns_synthetic_places_deterministically(synthetic_places):
+    maps, y = synthetic_places
     config = GCNConfig(n_classes=6, epochs=10)
     state, threads = torch.random.get_rng_state(), torch.get_num_threads()
     a = train_gcn(maps[:200], y[:200], config, progress=False)

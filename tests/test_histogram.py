@@ -84,30 +84,8 @@ def test_rejects_bad_labels():
         HistogramClassifier(3).fit([label_map([1], [])], [3])
 
 
-def synthetic(n, n_classes, rng):
-    """Each class is a random 8-node graph; a sample drops nodes (p 0.2), adds two random
-    nodes with random edges, and shuffles the node order."""
-    protos = [(rng.integers(0, 270, 8), np.triu(rng.random((8, 8)) < 0.4, 1))
-              for _ in range(n_classes)]
-    maps, y = [], rng.integers(0, n_classes, n)
-    for c in y:
-        feat, adj = protos[c]
-        keep = rng.random(8) > 0.2
-        feat = np.concatenate([feat[keep], rng.integers(0, 270, 2)])
-        k = len(feat)
-        a = np.zeros((k, k), bool)
-        a[:k - 2, :k - 2] = adj[np.ix_(keep, keep)]
-        a[-2:, :] |= rng.random((2, k)) < 0.3
-        a = np.triu(a | a.T, 1)
-        perm = rng.permutation(k)
-        inv = np.argsort(perm)
-        maps.append(EgoMap.from_features(feat[perm], inv[np.argwhere(a)]))
-    return maps, y
-
-
-def test_learns_synthetic_places():
-    rng = np.random.default_rng(0)
-    maps, y = synthetic(300, 6, rng)
+def test_learns_synthetic_places(synthetic_places):
+    maps, y = synthetic_places
     clf = HistogramClassifier(6).fit(maps[:200], y[:200])
     acc = np.mean(clf.scores_batch(maps[200:]).argmax(axis=1) == y[200:])
     assert acc > 0.8, acc  # chance is 1/6

@@ -94,6 +94,7 @@ def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot):
     np.testing.assert_allclose(Q[0], q[:, 0], atol=1e-9)
     np.testing.assert_allclose(Q[1], q[:, 1], atol=1e-9)
     np.testing.assert_allclose(Q[2], np.cos(q[:, 2]), atol=1e-9)
+    np.testing.assert_allclose(Q[3], np.sin(q[:, 2]), atol=1e-9)
     np.testing.assert_allclose(Q[4], q[:, 3], atol=1e-12)
     assert (cls_out >= 0).all()              # occupied particles never survive
     ref = np.zeros(pf.n_classes)
@@ -121,14 +122,15 @@ def test_heading_bin_equals_classify(ws801, places):
     rrpf.classify_kernel(P, cls, *pf.geometry)
     ref = places.classify(poses)
     free = ref >= 0
-    free[free] = ws801.free_map[((poses[free, 1] - ws801.raster_origin[1]) / 0.05).astype(int),
-                                ((poses[free, 0] - ws801.raster_origin[0]) / 0.05).astype(int)]
+    (x0, y0), res = ws801.raster_origin, ws801.raster_res
+    free[free] = ws801.free_map[((poses[free, 1] - y0) / res).astype(int),
+                                ((poses[free, 0] - x0) / res).astype(int)]
     assert free.mean() > 0.9
     np.testing.assert_array_equal(cls[free], ref[free])
     np.testing.assert_array_equal(cls[~free], -1)   # conservatively occupied raster cells
 
 
-def run_episode(ws, places, pf, rng, peaked=True):
+def run_episode(ws, places, pf, rng):
     """4 views along a random trajectory; rr peaked at the true class. Returns (top-1 hit,
     fraction of particles free by the exact test after each update)."""
     pose = ws.sample_free_poses(1, rng)[0]
@@ -140,7 +142,7 @@ def run_episode(ws, places, pf, rng, peaked=True):
             pf.predict(info)
         truth = int(places.classify(pose)[0])
         scores = rng.standard_normal(places.n_classes)
-        scores[truth] += 10.0 if peaked else 0.0
+        scores[truth] += 10.0
         pf.update(reciprocal_ranks(scores))
         st = pf.state()
         free.append(ws.is_free(st["x"], st["y"]).mean())
