@@ -146,6 +146,23 @@ def cmd_episode(args):
         print(f"wrote {args.viz}")
 
 
+def cmd_longterm(args):
+    from egoloc.experiments import longterm
+    _workspace(args.name)
+    cfg = longterm.LongtermConfig(args.name, args.classifier, args.train_episodes,
+                                  args.eval_episodes, unstick=not args.no_unstick,
+                                  seed=args.seed)
+    try:
+        m = longterm.run(cfg, runs_root=args.runs)
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
+    p = longterm.PAPER
+    print(f"{args.name} long-term walk: top-1 {m['top1']:.1f} (paper {p['top1']}), visited "
+          f"{m['top1_visited']:.1f} (paper {p['top1_visited']}), not visited "
+          f"{m['top1_not_visited']:.1f} (paper {p['top1_not_visited']}), distance "
+          f"{m['distance_m']:.1f} m (paper {p['distance_m']}) -> runs/longterm/{args.name}/")
+
+
 def cmd_bench(args):
     from egoloc.experiments import bench
     bench.main()
@@ -220,6 +237,16 @@ def build_parser():
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
     rp.add_argument("--workers", type=int, default=2, help="worker processes")
     rp.set_defaults(func=cmd_reproduce)
+
+    lt = sub.add_parser("longterm", help="planner training on one continuous walk")
+    lt.add_argument("name", nargs="?", default="ws801")
+    lt.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
+    lt.add_argument("--train-episodes", type=int, default=10_000)
+    lt.add_argument("--eval-episodes", type=int, default=1_000)
+    lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
+    lt.add_argument("--seed", type=int, default=0)
+    lt.add_argument("--runs", default="runs/train", help="trained classifiers")
+    lt.set_defaults(func=cmd_longterm)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.set_defaults(func=cmd_bench)

@@ -45,6 +45,9 @@ class Cycle:
     emap: object = None
     particles: np.ndarray | None = None
     times: dict = field(default_factory=dict)   # seconds per part of the cycle
+    forward: float = 0.0         # metres driven by this cycle's action
+    collided: bool = False       # the action's drive was cut short by an obstacle
+    unstuck: bool = False        # the planner's action was replaced by a turn in place
 
 
 @dataclass
@@ -61,13 +64,18 @@ class Robot:
     """The sense-plan-act loop around a workspace, a classifier, a filter and a planner."""
 
     def __init__(self, ws, places, classifier, pf, planner=None, noise=None,
-                 actions=TABLE1_ACTIONS, n_cycles=4):
+                 actions=TABLE1_ACTIONS, n_cycles=4, unstick=False):
+        """unstick: after a drive that an obstacle stopped within 5 cm, replace the next
+        action by a random turn in place (the long-term walk's dead-end escape)."""
         if n_cycles < 1:
             raise ValueError(f"an episode needs at least one cycle, got {n_cycles}")
         self.ws, self.places, self.classifier = ws, places, classifier
         self.pf, self.planner, self.noise = pf, planner, noise
         self.actions = tuple(actions)
+        self.turns = [i for i, a in enumerate(self.actions) if a[1] == 0.0]
         self.n_cycles = n_cycles
+        self.unstick = unstick
+        self.blocked = False          # the last drive hit an obstacle almost at once
 
     def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False):
         """Run one episode from ``start_pose``; ``rng`` drives noise and random actions.
@@ -102,7 +110,7 @@ class Robot:
                 reward = self._reward(top1, pose) if last else 0.0
                 self.planner.update(prev[0], prev[1], reward, state, last)
                 times["D_retrain"] = clock() - t5
-            action = -1
+            action, unstuck = -1, False
             if not last:
                 t6 = clock()
                 if mode == "active":
@@ -110,13 +118,18 @@ class Robot:
                 else:
                     action = int(rng.integers(len(self.actions)))
                 times["C_plan"] = clock() - t6
-            cycles.append(Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
-                                view if record else None, emap if record else None,
-                                self.pf.poses() if record else None, times))
+                if self.unstick and self.blocked and self.turns:
+                    action, unstuck = self.turns[int(rng.integers(len(self.turns)))], True
+            cycle = Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
+                          view if record else None, emap if record else None,
+                          self.pf.poses() if record else None, times, unstuck=unstuck)
+            cycles.append(cycle)
             if last:
                 break
             prev = (state, action)
             pose, info = self.ws.step(pose, self.actions[action], rng)
+            cycle.forward, cycle.collided = info["forward"], info["collided"]
+            self.blocked = info["collided"] and info["forward"] < 0.05
             t7 = clock()
             self.pf.predict(info)
             times["B_filter"] += clock() - t7

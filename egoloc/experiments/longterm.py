@@ -1,0 +1,119 @@
+"""``egoloc longterm``: planner training during one continuous walk (the paper's §4 end).
+
+Each episode starts where the previous one ended; the filter is re-initialised at every
+episode start; L = 4 with the paper's nine long-term actions; the planner's own epsilon-greedy
+policy explores for 10,000 training episodes, then 1,000 greedy evaluation episodes continue
+the same walk. Dead ends: a drive stopped by an obstacle within 5 cm counts as stuck; with
+``unstick`` the next action becomes a random turn in place (no teleporting).
+"""
+from __future__ import annotations
+
+import csv
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from egoloc.experiments import write_json
+
+PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
+
+
+@dataclass(frozen=True)
+class LongtermConfig:
+    workspace: str = "ws801"
+    classifier: str = "gcn"
+    n_train_episodes: int = 10_000
+    n_eval_episodes: int = 1_000
+    n_particles: int = 10_000
+    n_cycles: int = 4
+    unstick: bool = True
+    seed: int = 0
+
+
+def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
+    """The walk; writes metrics.json, episodes.csv and path.png into runs/longterm/WS/."""
+    from egoloc import viz, workspace
+    from egoloc.episode import LONGTERM_ACTIONS, Robot
+    from egoloc.experiments.train import load_classifier
+    from egoloc.places import GridPlaces
+    from egoloc.planner import NNQPlanner
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+
+    out = out or os.path.join("runs", "longterm", cfg.workspace)
+    ws = workspace.load(cfg.workspace)
+    places = GridPlaces(ws)
+    clf = load_classifier(cfg.workspace, cfg.classifier, root=runs_root)
+    robot = Robot(ws, places, clf, RRPF(ws, places, cfg.n_particles, seed=cfg.seed),
+                  NNQPlanner(len(LONGTERM_ACTIONS), places.n_classes, seed=cfg.seed),
+                  SegmentationNoise(), LONGTERM_ACTIONS, cfg.n_cycles, unstick=cfg.unstick)
+    rng = np.random.default_rng([cfg.seed, 40])
+    pose = ws.sample_free_poses(1, rng)[0]
+    visited = np.zeros(places.n_classes, bool)
+    rows, path = [], [pose[:2]]
+    t0 = time.perf_counter()
+    n_total = cfg.n_train_episodes + cfg.n_eval_episodes
+    for i in tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress):
+        training = i < cfg.n_train_episodes
+        start_class = int(places.classify(pose)[0])
+        res = robot.episode(pose, "active", rng, episode_index=i, learn=training)
+        if training:
+            for c in res.cycles:
+                visited[c.true_class] = True
+        moves = res.cycles[:-1]
+        rows.append({"episode": i, "phase": "train" if training else "eval",
+                     "success": int(res.success), "start_class": start_class,
+                     "start_visited": int(visited[start_class]) if not training else "",
+                     "distance_m": round(sum(c.forward for c in moves), 4),
+                     "collisions": sum(c.collided for c in moves),
+                     "stuck_escapes": sum(c.unstuck for c in moves),
+                     "x": round(float(res.cycles[-1].pose[0]), 3),
+                     "y": round(float(res.cycles[-1].pose[1]), 3)})
+        path += [c.pose[:2] for c in res.cycles[1:]]
+        pose = res.cycles[-1].pose
+    wall = time.perf_counter() - t0
+    train = [r for r in rows if r["phase"] == "train"]
+    ev = [r for r in rows if r["phase"] == "eval"]
+    pct = lambda rs: 100.0 * np.mean([r["success"] for r in rs]) if rs else float("nan")
+    metrics = {
+        "top1": pct(ev),
+        "top1_visited": pct([r for r in ev if r["start_visited"] == 1]),
+        "top1_not_visited": pct([r for r in ev if r["start_visited"] == 0]),
+        "n_eval_visited": sum(r["start_visited"] == 1 for r in ev),
+        "n_eval_not_visited": sum(r["start_visited"] == 0 for r in ev),
+        "distance_m": float(sum(r["distance_m"] for r in train)),
+        "train_top1_last_1000": pct(train[-1000:]),
+        "collisions_per_episode": float(np.mean([r["collisions"] for r in rows])),
+        "stuck_escapes": int(sum(r["stuck_escapes"] for r in rows)),
+        "episodes_without_motion": int(sum(r["distance_m"] < 0.05 for r in rows)),
+        "classes_visited": int(visited.sum()), "n_classes": places.n_classes,
+        "wall_seconds": wall, "paper": PAPER,
+    }
+    os.makedirs(out, exist_ok=True)
+    write_json(os.path.join(out, "config.json"), asdict(cfg))
+    write_json(os.path.join(out, "metrics.json"), metrics)
+    tmp = os.path.join(out, "episodes.csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, os.path.join(out, "episodes.csv"))
+    _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
+    return metrics
+
+
+def _plot_path(viz, ws, path, cfg, file):
+    x0, y0, x1, y1 = ws.extent
+    fig, ax = viz.plt.subplots(figsize=(2 + 0.5 * (x1 - x0), 1 + 0.5 * (y1 - y0)))
+    viz.draw_map(ax, ws, rooms=False)
+    episode = np.arange(len(path)) // cfg.n_cycles
+    seg = viz.matplotlib.collections.LineCollection(
+        np.stack([path[:-1], path[1:]], axis=1), array=episode[1:], cmap="viridis", lw=0.4,
+        alpha=0.6)
+    ax.add_collection(seg)
+    fig.colorbar(seg, ax=ax, label="episode")
+    ax.set_title(f"{ws.name}: long-term walk, {episode[-1] + 1} episodes")
+    viz.save(fig, file)
