@@ -1,9 +1,11 @@
-"""``make bench``: side-by-side component benchmarks, written to ``runs/bench/``.
+"""``make bench``: per-cycle timing over planner training (the paper's Fig. 5) and
+side-by-side component benchmarks, written to ``runs/bench/``.
 
-Every figure is measured in this one process after a warm-up call (compile time is reported
-apart): renderer views/s (one thread), segmentation noise, parses/s, single-view GCN
-inference against a plain torch forward of the same model, histogram scoring, the particle
-filter's full update against its NumPy peer, and planner queries against brute force.
+Per cycle (10,000 training episodes on ws801): A pre-processing (parse + classifier +
+reciprocal ranks), B particle filter (update + pooling + predict), C action planning, D planner
+retraining; rendering and segmentation noise are the simulator and are timed apart. Every
+component figure is measured in this one process after a warm-up call (compile time is
+reported apart).
 """
 from __future__ import annotations
 
@@ -16,13 +18,107 @@ import numpy as np
 from egoloc.experiments import write_json, write_text
 
 
+ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")
+SIM_PARTS = ("render", "noise")
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     workspace: str = "ws801"
+    n_episodes: int = 10_000       # planner training episodes timed cycle by cycle
+    window: int = 1_000            # episodes compared at the start and the end
     n_views: int = 500
     n_train_views: int = 4000      # training set of the benchmarked classifiers
     planner_sizes: tuple = (100, 10_000, 1_000_000)
     seed: int = 0
+
+
+def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
+    """Train the planner for cfg.n_episodes and time every cycle's parts; writes timing.csv
+    and timing.png; returns the summary dict."""
+    import csv
+
+    from tqdm import tqdm
+
+    from egoloc import workspace
+    from egoloc.episode import TABLE1_ACTIONS, Robot
+    from egoloc.experiments.train import load_classifier
+    from egoloc.places import GridPlaces
+    from egoloc.planner import NNQPlanner
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+    from egoloc.experiments import train
+    ws = workspace.load(cfg.workspace)
+    places = GridPlaces(ws)
+    if not os.path.exists(train.model_path(cfg.workspace, "gcn", root=runs_root)):
+        train.run(train.TrainConfig(cfg.workspace, "gcn", seed=cfg.seed), root=runs_root,
+                  progress=progress)            # a fresh clone: train the GCN first
+    clf = load_classifier(cfg.workspace, "gcn", root=runs_root)
+    robot = Robot(ws, places, clf, RRPF(ws, places, 10_000, seed=cfg.seed),
+                  NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed),
+                  SegmentationNoise(), TABLE1_ACTIONS)
+    starts = ws.sample_free_poses(cfg.n_episodes + 1, np.random.default_rng([cfg.seed, 50]))
+    t0 = time.perf_counter()
+    warm = Robot(ws, places, clf, RRPF(ws, places, 100, seed=cfg.seed),
+                 NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed),
+                 SegmentationNoise(), TABLE1_ACTIONS)
+    warm.episode(starts[-1], "active", np.random.default_rng(0), 0, learn=True)
+    compile_s = time.perf_counter() - t0
+    parts = SIM_PARTS + ROBOT_PARTS
+    rows = []
+    for i in tqdm(range(cfg.n_episodes), desc="bench: planner training", disable=not progress):
+        res = robot.episode(starts[i], "active", np.random.default_rng([cfg.seed, 51, i]), i,
+                            learn=True)
+        for t, c in enumerate(res.cycles):
+            rows.append([i, t] + [c.times.get(p, 0.0) * 1e3 for p in parts])
+    arr = np.array(rows)
+    os.makedirs(out, exist_ok=True)
+    tmp = os.path.join(out, "timing.csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "cycle"] + [f"{p}_ms" for p in parts])
+        w.writerows([[int(r[0]), int(r[1])] + [f"{v:.4f}" for v in r[2:]] for r in rows])
+    os.replace(tmp, os.path.join(out, "timing.csv"))
+    ep = arr[:, 0]
+    total = arr[:, 2 + len(SIM_PARTS):].sum(axis=1)
+    first, last = ep < cfg.window, ep >= cfg.n_episodes - cfg.window
+    summary = {"compile_s": compile_s, "n_cycles": len(rows), "planner_items": robot.planner.n_items}
+    for j, p in enumerate(parts + ("total_ABCD",)):
+        v = total if p == "total_ABCD" else arr[:, 2 + j]
+        if p == "D_retrain":          # only cycles that retrain (all but each first)
+            keep = arr[:, 1] > 0
+        elif p == "C_plan":           # only cycles that plan (all but each last)
+            keep = np.r_[arr[1:, 0] == arr[:-1, 0], False]
+        else:
+            keep = np.ones(len(v), bool)
+        summary[p] = {"median_ms": float(np.median(v[keep])),
+                      "p99_ms": float(np.percentile(v[keep], 99)),
+                      "last_over_first": float(np.median(v[keep & last]) /
+                                               np.median(v[keep & first]))}
+    _plot_timing(arr, parts, cfg, os.path.join(out, "timing.png"))
+    return summary
+
+
+def _plot_timing(arr, parts, cfg, path):
+    from egoloc import viz
+    fig, ax = viz.plt.subplots(figsize=(7, 4))
+    ep = arr[:, 0].astype(int)
+    n = ep.max() + 1
+    bins = max(1, n // 100)
+    for j, p in enumerate(parts):
+        per_ep = np.bincount(ep, weights=arr[:, 2 + j], minlength=n) / np.bincount(ep, minlength=n)
+        k = n // bins * bins
+        med = np.median(per_ep[:k].reshape(-1, bins), axis=1)
+        style = "--" if p in SIM_PARTS else "-"
+        ax.plot(np.arange(len(med)) * bins, med, style,
+                label=p.replace("_", " ") + (" (simulator)" if p in SIM_PARTS else ""))
+    ax.set_yscale("log")
+    ax.set_xlabel("training episode")
+    ax.set_ylabel("ms per cycle (median over 100 episodes)")
+    ax.set_title(f"{cfg.workspace}: time per sense-plan-act cycle during planner training")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    viz.save(fig, path)
 
 
 def _per_call(fn, items, repeats=3):
@@ -111,14 +207,34 @@ def summary_markdown(c):
     return "\n".join(lines)
 
 
-def run(cfg=BenchConfig(), out="runs/bench"):
+def cycle_markdown(c, cfg):
+    lines = ["| part | median ms | p99 ms | median last / first "
+             f"{cfg.window} episodes |", "|---|---|---|---|"]
+    for p in SIM_PARTS + ROBOT_PARTS + ("total_ABCD",):
+        v = c[p]
+        name = {"total_ABCD": "**total A+B+C+D**"}.get(p, p.replace("_", " "))
+        if p in SIM_PARTS:
+            name += " (simulator)"
+        lines.append(f"| {name} | {v['median_ms']:.3f} | {v['p99_ms']:.3f} | "
+                     f"{v['last_over_first']:.2f} |")
+    return "\n".join(lines)
+
+
+def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     t0 = time.perf_counter()
+    cycles = cycle_timing(cfg, out, runs_root)
     comp = components(cfg)
     comp["wall_seconds"] = time.perf_counter() - t0
     write_json(os.path.join(out, "config.json"), asdict(cfg))
-    write_json(os.path.join(out, "summary.json"), {"components": comp})
+    write_json(os.path.join(out, "summary.json"), {"cycles": cycles, "components": comp})
     md = ("# egoloc benchmarks\n\nOne process, warm kernels, this machine "
-          f"({os.cpu_count()} cores).\n\n" + summary_markdown(comp) + "\n")
+          f"({os.cpu_count()} cores). Wall time {comp['wall_seconds'] / 60:.1f} min.\n\n"
+          f"## Per-cycle time over {cfg.n_episodes} planner-training episodes on "
+          f"{cfg.workspace}\n\nNumba compile / cache load (first episode, apart): "
+          f"{cycles['compile_s']:.1f} s. Planner triplets at the end: "
+          f"{cycles['planner_items']}.\n\n" + cycle_markdown(cycles, cfg) +
+          "\n\n![timing](timing.png)\n\n## Components, side by side\n\n"
+          + summary_markdown(comp) + "\n")
     write_text(os.path.join(out, "summary.md"), md)
     return md
 
