@@ -20,17 +20,16 @@ WEIGHTS = ("score", "square", "exp", "latest")   # resampling weight = f(particl
 
 
 @njit(cache=True, error_model="numpy")
-def heading_bin(c, s, cb, sb):
-    """floor((theta mod 2 pi) / bin) of the unit heading (c, s) without atan2 or branches,
-    for an even number of bins: a heading in the lower half-plane is turned by pi (exact
-    negation), then counted against the upper-half bin boundaries (cb, sb) = (cos, sin)(k *
-    bin), k = 1 .. n_bins / 2 - 1 (tuples), by cross products."""
+def heading_bin(c, s, cb):
+    """floor((theta mod 2 pi) / bin) of the unit heading (c, s) without atan2 or branches, for
+    an even number of bins: a heading in the lower half-plane is turned by pi (exact negation),
+    then its cosine, decreasing on [0, pi], is compared with ``cb`` = cos(k * bin), k = 1 ..
+    n_bins / 2 - 1 (a tuple)."""
     lower = (s < 0.0) | ((s == 0.0) & (c < 0.0))
-    g = 1.0 - 2.0 * lower
-    c, s = c * g, s * g
+    c = c * (1.0 - 2.0 * lower)
     b = (len(cb) + 1) * lower
     for k in range(len(cb)):
-        b += s * cb[k] >= c * sb[k]
+        b += c <= cb[k]
     return b
 
 
@@ -47,14 +46,14 @@ def raster_cell(x, y, grid):
 
 
 @njit(cache=True, error_model="numpy")
-def classify_kernel(P, cls, table, grid, cb, sb):
+def classify_kernel(P, cls, table, grid, cb):
     """cls[i] = class of particle i: table[raster cell] + heading bin, -1 where the table
     says occupied. ``table`` (nx * ny + 1,) int32 holds place index * n_bins on free raster
     cells (raster order) and -1 on occupied ones and on the sentinel.
     (Helpers take no arrays: passing one costs atomic reference counting per call.)"""
     for i in range(cls.shape[0]):
         k = table[raster_cell(P[0, i], P[1, i], grid)]
-        cls[i] = k + heading_bin(P[2, i], P[3, i], cb, sb) if k >= 0 else -1
+        cls[i] = k + heading_bin(P[2, i], P[3, i], cb) if k >= 0 else -1
 
 
 @njit(cache=True, error_model="numpy")
@@ -76,7 +75,7 @@ def turn(c, s, ca, sa, delta):
 
 
 @njit(cache=True, error_model="numpy")
-def predict_kernel(P, cls, ca, sa, rot_sd, fwd, fwd_sd, rough, z, table, grid, cb, sb):
+def predict_kernel(P, cls, ca, sa, rot_sd, fwd, fwd_sd, rough, z, table, grid, cb):
     """Motion model (Algorithm 1, steps 5-8) in place: particle i turns by the odometry
     rotation (cos/sin ``ca``, ``sa``) plus ``rot_sd * z[i]`` rad, drives
     ``fwd + fwd_sd * z[n + i]`` m along its new heading and, when ``rough`` > 0, is jittered
@@ -92,7 +91,7 @@ def predict_kernel(P, cls, ca, sa, rot_sd, fwd, fwd_sd, rough, z, table, grid, c
             xi += rough * z[2 * n + i]
             yi += rough * z[3 * n + i]
         x[i], y[i], c[i], s[i] = xi, yi, ci, si
-        cls[i] = raster_cell(xi, yi, grid) * 1024 + heading_bin(ci, si, cb, sb)
+        cls[i] = raster_cell(xi, yi, grid) * 1024 + heading_bin(ci, si, cb)
     for i in range(n):
         k = table[cls[i] >> 10]
         cls[i] = k + (cls[i] & 1023) if k >= 0 else -1
@@ -210,18 +209,18 @@ class RRPF:
     about 1.5 points are noise):
     - scores carry through resampling (``carry``): a copy keeps its parent's fused score, so
       class_scores fuses the evidence of every view since reset (RRF along the trajectory):
-      0.76; carry=False (every score restarts at 0 before each fusion): 0.64.
-    - resampling weight = f(score), ``weight`` one of WEIGHTS: 'score' (raw, the default,
-      0.76, the plain reading of "new particles based on the updated scores"), 'square'
-      (0.75), 'exp' (exp((score - max) / tau): 0.76 at tau 0.25 or 1, and an exp per
-      particle), 'latest' (rr of this view only, the Bayesian-like choice: 0.76).
-    - roughening: off by default (0.02 m: 0.74, 0.05 m: 0.74): the per-particle motion noise
+      0.75; carry=False (every score restarts at 0 before each fusion): 0.64.
+    - resampling weight = f(score), ``weight`` one of WEIGHTS: 'score' (raw, the default:
+      0.75, the plain reading of "new particles based on the updated scores", and no exp per
+      particle), 'square' (0.74), 'exp' (exp((score - max) / tau): 0.75 at tau 0.25, 0.76 at
+      tau 1), 'latest' (rr of this view only, the Bayesian-like choice: 0.75).
+    - roughening: off by default (0.02 m: 0.73, 0.05 m: 0.72): the per-particle motion noise
       already separates the copies of one parent. ``roughen`` > 0 adds that many m of
       isotropic Gaussian position jitter in each predict rather than right after
       resampling: for the next view it is the same jitter (translations commute with the
       drive; heading roughening is the rot_abs noise every turn already gets), it needs no
       extra pass, and a jittered particle in occupied space dies at the next update.
-    - motion noise: the workspace's own model (twice that: 0.75).
+    - motion noise: the workspace's own model (twice that: 0.74).
     - particles in occupied space (free raster False, or off the raster) get weight 0 and
       never survive resampling, so after every update all particles are free; if all are
       occupied the filter re-initialises uniformly (``n_reinit`` counts it) and fuses the
@@ -229,8 +228,9 @@ class RRPF:
     - class_scores: max-pooled score per class; 0 for a class without particles (scores
       are >= 0, so the planner's state vector is non-negative).
 
-    Randomness: pools of standard normals and uniforms drawn once from ``seed``; every call
-    takes the next slice (a pool that runs out restarts at an offset drawn from the same
+    Randomness: a pool of float32 standard normals (noise needs no more digits, and it halves
+    the kernels' memory traffic) and one of float64 uniforms, drawn once from ``seed``; every
+    call takes the next slice (a pool that runs out restarts at an offset drawn from the same
     generator), so the same seed and calls give identical particles.
     """
 
@@ -265,9 +265,8 @@ class RRPF:
         a = np.arange(1, places.n_bins // 2) * places.bin_rad
         grid = (float(ws.raster_origin[0]), float(ws.raster_origin[1]), 1.0 / ws.raster_res,
                 table.shape[1], table.shape[0])
-        # (table + sentinel, grid, cb, sb): the map arguments of every kernel
-        self.geometry = (np.append(table.ravel(), np.int32(-1)), grid, tuple(np.cos(a)),
-                         tuple(np.sin(a)))
+        # (table + sentinel, grid, cb): the map arguments of every kernel
+        self.geometry = (np.append(table.ravel(), np.int32(-1)), grid, tuple(np.cos(a)))
         self._free_iy, self._free_ix = np.nonzero(ws.free_map)
         self.rng = np.random.default_rng(seed)
         self._pools = {"normal": self.rng.standard_normal(max(pool_size, 8 * self.n),
@@ -532,8 +531,9 @@ def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
     """Time full cycles (predict + update + class_scores) after warm-up, Numba kernels and the
     NumPy peer side by side, on the odometry and rr of synthetic 4-view episodes (each
     episode starts, untimed, with reset and the first view's update). Returns microseconds
-    per cycle (best, median), the first cycle's seconds (construction, compile or cache
-    load, one cycle) and the median ratio numpy / numba."""
+    per cycle (best and median wall time, median thread CPU time, which excludes time the
+    process spent descheduled on a shared machine), the first cycle's seconds (construction,
+    compile or cache load, one cycle) and the median wall-time ratio numpy / numba."""
     from egoloc import workspace
     from egoloc.places import GridPlaces
     ws = workspace.load(ws_name)
@@ -547,18 +547,19 @@ def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
         pf.update(episodes[0][1][1])
         pf.class_scores()
         out[f"{name}_first_cycle_s"] = time.perf_counter() - t0
-        times = np.empty(max(calls, 1))
+        times, cpu = np.empty(max(calls, 1)), np.empty(max(calls, 1))
         for i in range(len(times)):
             (odos, rrs, _), t = episodes[(i // 3) % len(episodes)], i % 3 + 1
             if t == 1:
                 pf.reset()
                 pf.update(rrs[0])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             pf.predict(odos[t - 1])
             pf.update(rrs[t])
             pf.class_scores()
-            times[i] = time.perf_counter() - t0
+            times[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0
         out[f"{name}_best_us"] = float(times.min() * 1e6)
         out[f"{name}_median_us"] = float(np.median(times) * 1e6)
+        out[f"{name}_cpu_median_us"] = float(np.median(cpu) * 1e6)
     out["numpy_over_numba"] = out["numpy_median_us"] / out["numba_median_us"]
     return out

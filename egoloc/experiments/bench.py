@@ -62,7 +62,8 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     warm = Robot(ws, places, clf, RRPF(ws, places, 100, seed=cfg.seed),
                  NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed),
                  SegmentationNoise(), TABLE1_ACTIONS)
-    warm.episode(starts[-1], "active", np.random.default_rng(0), 0, learn=True)
+    for i in (0, 10 ** 6):   # a random-action and a greedy episode: every kernel compiles
+        warm.episode(starts[-1], "active", np.random.default_rng(0), i, learn=True)
     compile_s = time.perf_counter() - t0
     parts = SIM_PARTS + ROBOT_PARTS
     rows = []
