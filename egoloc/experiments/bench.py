@@ -177,8 +177,26 @@ def components(cfg):
     hist = HistogramClassifier(places.n_classes).fit(train_maps, y)
     out["histogram_ms_per_view"] = 1e3 * _per_call(hist.scores, maps)
 
+    out["noise_quality"] = noise_quality(seed=cfg.seed)
     out["rrpf"] = rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
     out["planner"] = planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
+    return out
+
+
+def noise_quality(n_views=600, seed=0):
+    """Pixel accuracy and mIoU of the default segmentation noise per preset."""
+    from egoloc import workspace
+    from egoloc.workspace import SegmentationNoise
+    from egoloc.workspace.noise import confusion_matrix, mean_iou, pixel_accuracy
+    out = {}
+    for name in workspace.PRESETS:
+        ws = workspace.load(name)
+        views, ids = ws.render_many(ws.sample_free_poses(n_views, np.random.default_rng(seed)),
+                                    True)
+        noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
+        noisy = np.stack([noise(v, rng, i) for v, i in zip(views, ids)])
+        out[name] = {"pixel_accuracy": pixel_accuracy(views, noisy),
+                     "miou": mean_iou(confusion_matrix(views, noisy))}
     return out
 
 
@@ -205,6 +223,10 @@ def summary_markdown(c):
                      f"brute force {p['brute_us_per_query']:.1f} us"))
     lines = ["| component | measured | side by side |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c_} |" for a, b, c_ in rows]
+    lines += ["", "Default segmentation noise, 600 random views per preset:", "",
+              "| preset | pixel accuracy | mIoU |", "|---|---|---|"]
+    lines += [f"| {k} | {v['pixel_accuracy']:.3f} | {v['miou']:.3f} |"
+              for k, v in c["noise_quality"].items()]
     return "\n".join(lines)
 
 
