@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import numpy as np
@@ -42,7 +43,8 @@ def cmd_render(args):
     if args.rgb:
         image = ws.render_rgb(x, y, theta)
     else:
-        image = SegmentationNoise(args.noise, seed=args.seed)(ws.render(x, y, theta))
+        clean, ids = ws.render_with_ids(x, y, theta)
+        image = SegmentationNoise(args.noise)(clean, np.random.default_rng(args.seed), ids)
     title = f"{ws.name} pose ({x:g}, {y:g}, {deg:g} deg)" + (f", noise {args.noise:g}" if args.noise else "")
     viz.view_figure(image, args.output, title=title)
     print(f"wrote {args.output}")
@@ -50,8 +52,6 @@ def cmd_render(args):
 
 def cmd_demo(args):
     """Maps of the five presets and a few clean / perceived views of each."""
-    import os
-
     from egoloc import viz, workspace
     from egoloc.workspace import SegmentationNoise
     os.makedirs(args.output, exist_ok=True)
@@ -59,10 +59,10 @@ def cmd_demo(args):
         ws = workspace.load(name)
         poses = ws.sample_free_poses(3, np.random.default_rng(args.seed))
         viz.map_figure(ws, os.path.join(args.output, f"{name}_map.png"), poses)
-        noise = SegmentationNoise(seed=args.seed)
+        noise, rng = SegmentationNoise(), np.random.default_rng(args.seed)
         for i, p in enumerate(poses):
-            clean = ws.render(*p)
-            viz.views_figure([ws.render_rgb(*p), clean, noise(clean)],
+            clean, ids = ws.render_with_ids(*p)
+            viz.views_figure([ws.render_rgb(*p), clean, noise(clean, rng, ids)],
                              ["rgb (for people)", "clean labels", "perceived (default noise)"],
                              os.path.join(args.output, f"{name}_view{i}.png"),
                              title=f"{name} pose ({p[0]:.2f}, {p[1]:.2f}, {np.degrees(p[2]):.0f} deg)")
@@ -75,7 +75,7 @@ def cmd_dataset(args):
                   n_test=args.test, seed=args.seed, classes=args.classes)
     _workspace(args.name)
     path = dataset.path_for(cfg, args.root)
-    reused = __import__("os").path.exists(path)
+    reused = os.path.exists(path)
     try:
         ds = dataset.get(cfg, root=args.root)
     except dataset.DatasetError as e:
@@ -111,11 +111,16 @@ def cmd_episode(args):
     from egoloc.planner import NNQPlanner
     from egoloc.rrpf import RRPF
     from egoloc.workspace import SegmentationNoise
-    import os
     ws = _workspace(args.name)
     if args.seed < 0:
         raise UsageError(f"--seed must be a test-episode index >= 0, got {args.seed}")
     cfg = table1.Table1Config()
+    saved = os.path.join(args.table1, "config.json")
+    if os.path.exists(saved):          # replay with the parameters of the Table 1 run
+        import json
+        fields = json.load(open(saved))
+        cfg = table1.Table1Config(**{k: tuple(v) if isinstance(v, list) else v
+                                     for k, v in fields.items()})
     try:
         clf = load_classifier(args.name, args.classifier, root=args.runs)
     except FileNotFoundError as e:
@@ -181,6 +186,14 @@ def _config(cls, **kw):
         raise UsageError(str(e)) from None
 
 
+def _count(text):
+    """argparse type: an integer >= 0 (seeds, sizes)."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="egoloc", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -198,15 +211,15 @@ def build_parser():
     r.add_argument("-o", "--output", default="view.png")
     r.add_argument("--noise", type=float, default=0.0, help="segmentation noise level (1 = default)")
     r.add_argument("--rgb", action="store_true", help="shaded colour picture instead of labels")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=_count, default=0)
     r.set_defaults(func=cmd_render)
 
     from egoloc.dataset import DatasetConfig
     ds = sub.add_parser("dataset", help="perceived ego-maps of random poses -> data/WS/")
     ds.add_argument("name")
-    ds.add_argument("--train", type=int, default=DatasetConfig.n_train, help="training views")
-    ds.add_argument("--test", type=int, default=DatasetConfig.n_test, help="test views")
-    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--train", type=_count, default=DatasetConfig.n_train, help="training views")
+    ds.add_argument("--test", type=_count, default=DatasetConfig.n_test, help="test views")
+    ds.add_argument("--seed", type=_count, default=0)
     ds.add_argument("--classes", choices=("grid", "kmeans"), default="grid")
     ds.add_argument("--root", default="data", help="dataset folder")
     ds.set_defaults(func=cmd_dataset)
@@ -215,10 +228,10 @@ def build_parser():
     t.add_argument("name")
     t.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
     t.add_argument("--classes", choices=("grid", "kmeans"), default="grid")
-    t.add_argument("--train", type=int, default=DatasetConfig.n_train, help="training views")
-    t.add_argument("--test", type=int, default=DatasetConfig.n_test, help="test views")
-    t.add_argument("--epochs", type=int, default=5)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--train", type=_count, default=DatasetConfig.n_train, help="training views")
+    t.add_argument("--test", type=_count, default=DatasetConfig.n_test, help="test views")
+    t.add_argument("--epochs", type=_count, default=5)
+    t.add_argument("--seed", type=_count, default=0)
     t.add_argument("--root", default="data", help="dataset folder")
     t.add_argument("--runs", default="runs/train", help="output folder")
     t.set_defaults(func=cmd_train)
@@ -227,7 +240,7 @@ def build_parser():
     ep.add_argument("name")
     ep.add_argument("--mode", choices=("active", "passive", "single"), default="active")
     ep.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
-    ep.add_argument("--seed", type=int, default=0, help="test-episode index (as in Table 1)")
+    ep.add_argument("--seed", type=_count, default=0, help="test-episode index (as in Table 1)")
     ep.add_argument("--viz", metavar="PNG", help="draw the episode (paper's Fig. 6)")
     ep.add_argument("--runs", default="runs/train", help="trained classifiers")
     ep.add_argument("--table1", default="runs/table1", help="trained planners")
@@ -235,16 +248,16 @@ def build_parser():
 
     rp = sub.add_parser("reproduce", help="the paper's Table 1 -> runs/table1/")
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
-    rp.add_argument("--workers", type=int, default=2, help="worker processes")
+    rp.add_argument("--workers", type=_count, default=2, help="worker processes")
     rp.set_defaults(func=cmd_reproduce)
 
     lt = sub.add_parser("longterm", help="planner training on one continuous walk")
     lt.add_argument("name", nargs="?", default="ws801")
     lt.add_argument("--classifier", choices=("gcn", "histogram"), default="gcn")
-    lt.add_argument("--train-episodes", type=int, default=10_000)
-    lt.add_argument("--eval-episodes", type=int, default=1_000)
+    lt.add_argument("--train-episodes", type=_count, default=10_000)
+    lt.add_argument("--eval-episodes", type=_count, default=1_000)
     lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
-    lt.add_argument("--seed", type=int, default=0)
+    lt.add_argument("--seed", type=_count, default=0)
     lt.add_argument("--runs", default="runs/train", help="trained classifiers")
     lt.set_defaults(func=cmd_longterm)
 
@@ -253,7 +266,7 @@ def build_parser():
 
     d = sub.add_parser("demo", help="maps and views of the five presets")
     d.add_argument("-o", "--output", default="runs/demo")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=_count, default=0)
     d.set_defaults(func=cmd_demo)
     return p
 
@@ -262,7 +275,7 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
-    except UsageError as e:
+    except (UsageError, ValueError, FileNotFoundError) as e:   # bad parameters or files
         print(f"egoloc {args.command}: error: {e}", file=sys.stderr)
         return 2
     return 0

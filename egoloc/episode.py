@@ -77,16 +77,20 @@ class Robot:
         self.unstick = unstick
         self.blocked = False          # the last drive hit an obstacle almost at once
 
-    def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False):
-        """Run one episode from ``start_pose``; ``rng`` drives noise and random actions.
-        With ``learn`` the planner is updated incrementally after each transition."""
+    def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False,
+                continue_walk=False):
+        """Run one episode from ``start_pose``; ``rng`` drives the filter's particles,
+        perception noise, actuation noise and random actions, so the same rng replays the
+        same episode. With ``learn`` the planner is updated incrementally after each
+        transition; ``continue_walk`` keeps the dead-end state of the previous episode."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         if mode == "active" and self.planner is None:
             raise ValueError("active mode needs a planner")
         clock = time.perf_counter
         pose = np.asarray(start_pose, np.float64)
-        self.pf.reset()
+        self.pf.reset(rng)
+        self.blocked = self.blocked and continue_walk
         n = 1 if mode == "single" else self.n_cycles
         cycles, prev = [], None
         for t in range(n):

@@ -293,10 +293,17 @@ class RRPF:
         ra, rr_, fa, fr = self.motion_noise
         return ra + rr_ * abs(rot), (fa + fr * abs(fwd)) if fwd != 0.0 else 0.0
 
-    def reset(self):
+    def reset(self, rng=None):
         """Particles uniform over the free raster (a free cell uniformly, then a uniform
-        position inside it), uniform heading, every score 0."""
-        u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
+        position inside it), uniform heading, every score 0. With ``rng`` (an episode's
+        generator) the particles and the pool offsets of the episode's motion noise and
+        resampling come from it, so an episode replays alike whatever ran before it."""
+        if rng is not None:
+            u = rng.random((4, self.n))
+            for kind, pool in self._pools.items():
+                self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
+        else:
+            u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
         k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)
         res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
         a = 2.0 * np.pi * u[3]
@@ -363,8 +370,8 @@ class NumpyRRPF(RRPF):
     np.searchsorted systematic resampling, np.maximum.at pooling. Same pools, same numbers:
     the peer for benchmarks and a cross-check of the kernels."""
 
-    def reset(self):
-        super().reset()
+    def reset(self, rng=None):
+        super().reset(rng)
         self._theta = np.arctan2(self._P[3], self._P[2])
 
     def _lookup(self, x, y, theta):

@@ -63,3 +63,15 @@ def test_episode_lengths_rewards_and_learning(robot_parts):
 def test_bad_mode_is_refused(robot_parts):
     with pytest.raises(ValueError, match="active, passive, single"):
         make_robot(robot_parts).episode(np.zeros(3), "greedy", np.random.default_rng(0))
+
+
+def test_an_episode_replays_alike_whatever_ran_before(robot_parts):
+    """Table 1's pairing: a test episode depends only on its own rng, not on history."""
+    robot = make_robot(robot_parts)
+    start = robot.ws.sample_free_poses(1, np.random.default_rng(9))[0]
+    first = robot.episode(start, "passive", np.random.default_rng(77), record=True)
+    run(robot, "passive")                                    # unrelated episodes in between
+    again = robot.episode(start, "passive", np.random.default_rng(77), record=True)
+    assert [c.top1 for c in first.cycles] == [c.top1 for c in again.cycles]
+    for a, b in zip(first.cycles, again.cycles):
+        np.testing.assert_array_equal(a.particles, b.particles)

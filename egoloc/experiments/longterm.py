@@ -32,6 +32,11 @@ class LongtermConfig:
     unstick: bool = True
     seed: int = 0
 
+    def __post_init__(self):
+        if self.n_train_episodes < 1 or self.n_eval_episodes < 1:
+            raise ValueError(f"need >= 1 training and evaluation episode, got "
+                             f"{self.n_train_episodes} / {self.n_eval_episodes}")
+
 
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     """The walk; writes metrics.json, episodes.csv and path.png into runs/longterm/WS/."""
@@ -59,7 +64,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     for i in tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress):
         training = i < cfg.n_train_episodes
         start_class = int(places.classify(pose)[0])
-        res = robot.episode(pose, "active", rng, episode_index=i, learn=training)
+        res = robot.episode(pose, "active", rng, episode_index=i, learn=training,
+                            continue_walk=True)
         if training:
             for c in res.cycles:
                 visited[c.true_class] = True

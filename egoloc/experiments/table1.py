@@ -46,6 +46,12 @@ class Table1Config:
     seed: int = 0
     workers: int = 2
 
+    def __post_init__(self):
+        for name in ("n_train_views", "n_test_views", "n_test_episodes", "n_particles",
+                     "n_cycles", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
     @classmethod
     def quick(cls):
         """Smoke version: the whole pipeline on small numbers (minutes, not an hour)."""
@@ -114,12 +120,13 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
     train_s = time.perf_counter() - t0
     path = planner_path(out, ws_name, clf_name)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    planner.save(path)
+    planner.save(path + ".tmp.npz")
+    os.replace(path + ".tmp.npz", path)
     rows = []
-    test_starts = start_poses(ws, cfg.n_test_episodes, cfg.seed, 1)
     for mode in cfg.modes:
-        for i, pose in enumerate(test_starts):
-            res = robot.episode(pose, mode, np.random.default_rng([cfg.seed, 30, i]))
+        for i in range(cfg.n_test_episodes):
+            pose, rng = test_episode(ws, cfg, i)
+            res = robot.episode(pose, mode, rng)
             end = res.cycles[-1]
             rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
                          "episode": i, "success": int(res.success), "top1": end.top1,

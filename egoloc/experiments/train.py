@@ -28,6 +28,8 @@ class TrainConfig:
     hidden: int = 64
 
     def __post_init__(self):
+        if self.epochs < 1:
+            raise ValueError(f"epochs must be >= 1, got {self.epochs}")
         if self.classifier not in CLASSIFIERS:
             raise ValueError(f"classifier must be one of {', '.join(CLASSIFIERS)}, "
                              f"got {self.classifier!r}")

@@ -1,0 +1,33 @@
+import pytest
+
+from egoloc.cli import main
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["render", "ws999", "--pose", "1", "1", "0"], "presets are ws800"),
+    (["render", "ws801", "--pose", "0", "0", "0"], "not in free space"),
+    (["render", "ws801", "--pose", "5", "3", "90", "--noise", "-1"], "level >= 0"),
+    (["train", "ws801", "--epochs", "0"], "epochs must be >= 1"),
+    (["longterm", "nowhere"], "unknown workspace"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    assert main(argv + (["--runs", str(tmp_path)] if argv[0] == "train" else [])) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_negative_seed_is_refused_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["dataset", "ws801", "--seed", "-1"])
+    assert e.value.code == 2 and ">= 0" in capsys.readouterr().err
+
+
+def test_missing_trained_models_say_which_command_makes_them(capsys, tmp_path):
+    assert main(["episode", "ws801", "--runs", str(tmp_path)]) == 2
+    assert "egoloc train ws801 --classifier gcn" in capsys.readouterr().err
+
+
+def test_render_writes_a_picture(tmp_path):
+    out = tmp_path / "v.png"
+    assert main(["render", "ws801", "--pose", "5", "3", "90", "--noise", "1", "-o", str(out)]) == 0
+    assert out.stat().st_size > 10_000
