@@ -40,8 +40,9 @@ class DatasetConfig:
 
     @property
     def filename(self):
+        from egoloc.workspace import SIM_VERSION
         return (f"{self.classes}-train{self.n_train}-test{self.n_test}-seed{self.seed}"
-                f"-noise{self.noise_level:g}.npz")
+                f"-noise{self.noise_level:g}-sim{SIM_VERSION}.npz")
 
 
 @dataclass
@@ -98,6 +99,11 @@ def _unpack(features, node_ptr, boxes, edges, edge_ptr):
         maps.append(EgoMap(x, edges[edge_ptr[i]:edge_ptr[i + 1]].T.astype(np.int64),
                            f // per_label, boxes[node_ptr[i]:node_ptr[i + 1]].astype(np.int64)))
     return maps
+
+
+def workspace_for(config):
+    from egoloc import workspace
+    return workspace.load(config.workspace)
 
 
 def perceive(ws, poses, noise, rng):
@@ -184,15 +190,15 @@ def load(path, ws=None):
             splits[name] = Split(files[f"{name}_poses"], files[f"{name}_y"], maps)
             if not (len(maps) == len(splits[name].y) == len(splits[name].poses)):
                 raise ValueError(f"{name} split sizes disagree")
+        if places_desc["kind"] == "kmeans":
+            places = KMeansPlaces(places_desc["n_classes"], places_desc["heading_scale"],
+                                  places_desc["seed"])
+            places.centroids_ = np.asarray(places_desc["centroids"])
+        else:
+            places = make_places(ws or workspace.load(config.workspace), "grid", None,
+                                 config.seed)
     except (KeyError, ValueError, TypeError) as e:
         raise DatasetError(f"{path} is damaged or foreign ({e}); delete it to rebuild") from None
-    ws = ws or workspace.load(config.workspace)
-    if places_desc["kind"] == "kmeans":
-        places = KMeansPlaces(places_desc["n_classes"], places_desc["heading_scale"],
-                              places_desc["seed"])
-        places.centroids_ = np.asarray(places_desc["centroids"])
-    else:
-        places = make_places(ws, "grid", None, config.seed)
     return Dataset(config, places, splits["train"], splits["test"])
 
 
