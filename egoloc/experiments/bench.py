@@ -180,6 +180,32 @@ def components(cfg):
     out["noise_quality"] = noise_quality(seed=cfg.seed)
     out["rrpf"] = rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
     out["planner"] = planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
+    sk = sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
+    for p in out["planner"]:
+        p["sklearn_brute_us"] = sk[p["size"]]
+    return out
+
+
+def sklearn_brute_us(sizes, n_classes=648, n_actions=9, m=8, n_queries=200, seed=0):
+    """Microseconds per 4-NN query of scikit-learn's brute-force NearestNeighbors (cosine,
+    sparse reciprocal-rank vectors) over one action's share of ``size`` stored states drawn
+    like the planner benchmark's."""
+    import scipy.sparse
+    from sklearn.neighbors import NearestNeighbors
+
+    from egoloc.planner import _synthetic_words
+    weights = 1.0 / np.arange(1, m + 1)
+    queries = _synthetic_words(n_queries, n_classes, m, seed + 1)
+    q = scipy.sparse.csr_matrix((np.tile(weights, n_queries), queries.ravel(),
+                                 np.arange(0, queries.size + 1, m)), shape=(n_queries, n_classes))
+    out = {}
+    for size in sizes:
+        words = _synthetic_words(max(size // n_actions, 4), n_classes, m, seed)
+        x = scipy.sparse.csr_matrix((np.tile(weights, len(words)), words.ravel(),
+                                     np.arange(0, words.size + 1, m)), shape=(len(words), n_classes))
+        nn = NearestNeighbors(n_neighbors=4, algorithm="brute", metric="cosine").fit(x)
+        nn.kneighbors(q[:1])
+        out[size] = 1e6 * _per_call(lambda i: nn.kneighbors(q[i:i + 1]), range(n_queries), 1)
     return out
 
 
@@ -220,7 +246,8 @@ def summary_markdown(c):
     for p in c["planner"]:
         rows.append((f"planner Q(s,a), {p['size']:,} triplets",
                      f"{p['index_us_per_query']:.1f} us ({p['index_us_q_values']:.0f} us all actions)",
-                     f"brute force {p['brute_us_per_query']:.1f} us"))
+                     f"brute force: sparse dot {p['brute_us_per_query']:.1f} us, "
+                     f"scikit-learn NearestNeighbors {p['sklearn_brute_us']:.0f} us"))
     lines = ["| component | measured | side by side |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c_} |" for a, b, c_ in rows]
     lines += ["", "Default segmentation noise, 600 random views per preset:", "",
