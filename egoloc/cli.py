@@ -162,9 +162,10 @@ def cmd_longterm(args):
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
     p = longterm.PAPER
-    print(f"{args.name} long-term walk: top-1 {m['top1']:.1f} (paper {p['top1']}), visited "
-          f"{m['top1_visited']:.1f} (paper {p['top1_visited']}), not visited "
-          f"{m['top1_not_visited']:.1f} (paper {p['top1_not_visited']}), distance "
+    f = lambda v: "n/a" if v is None else f"{v:.1f}"
+    print(f"{args.name} long-term walk: top-1 {f(m['top1'])} (paper {p['top1']}), visited "
+          f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
+          f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}), distance "
           f"{m['distance_m']:.1f} m (paper {p['distance_m']}) -> runs/longterm/{args.name}/")
 
 

@@ -5,6 +5,10 @@ episode start; L = 4 with the paper's nine long-term actions; the planner's own 
 policy explores for 10,000 training episodes, then 1,000 greedy evaluation episodes continue
 the same walk. Dead ends: a drive stopped by an obstacle within 5 cm counts as stuck; with
 ``unstick`` the next action becomes a random turn in place (no teleporting).
+
+An evaluation start pose counts as visited when some training viewpoint lay within
+``near_m`` metres and ``near_deg`` degrees of it (the paper: "coordinates that the robot had
+experienced"); the place class alone is too coarse, the walk visits most classes.
 """
 from __future__ import annotations
 
@@ -14,6 +18,7 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from egoloc.experiments import write_json
@@ -30,6 +35,8 @@ class LongtermConfig:
     n_particles: int = 10_000
     n_cycles: int = 4
     unstick: bool = True
+    near_m: float = 0.5
+    near_deg: float = 30.0
     seed: int = 0
 
     def __post_init__(self):
@@ -58,21 +65,28 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     rng = np.random.default_rng([cfg.seed, 40])
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)
+    seen = []                                  # training viewpoints (x, y, theta)
     rows, path = [], [pose[:2]]
     t0 = time.perf_counter()
     n_total = cfg.n_train_episodes + cfg.n_eval_episodes
     for i in tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress):
         training = i < cfg.n_train_episodes
+        if i == cfg.n_train_episodes:
+            seen = np.array(seen)
+            tree = cKDTree(seen[:, :2])
         start_class = int(places.classify(pose)[0])
+        near = "" if training else int(_experienced(pose, seen, tree, cfg))
         res = robot.episode(pose, "active", rng, episode_index=i, learn=training,
                             continue_walk=True)
         if training:
             for c in res.cycles:
                 visited[c.true_class] = True
+                seen.append(c.pose)
         moves = res.cycles[:-1]
         rows.append({"episode": i, "phase": "train" if training else "eval",
                      "success": int(res.success), "start_class": start_class,
-                     "start_visited": int(visited[start_class]) if not training else "",
+                     "start_visited": near,
+                     "start_class_visited": int(visited[start_class]) if not training else "",
                      "distance_m": round(sum(c.forward for c in moves), 4),
                      "collisions": sum(c.collided for c in moves),
                      "stuck_escapes": sum(c.unstuck for c in moves),
@@ -83,7 +97,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     wall = time.perf_counter() - t0
     train = [r for r in rows if r["phase"] == "train"]
     ev = [r for r in rows if r["phase"] == "eval"]
-    pct = lambda rs: 100.0 * np.mean([r["success"] for r in rs]) if rs else float("nan")
+    pct = lambda rs: 100.0 * float(np.mean([r["success"] for r in rs])) if rs else None
     metrics = {
         "top1": pct(ev),
         "top1_visited": pct([r for r in ev if r["start_visited"] == 1]),
@@ -96,6 +110,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
         "stuck_escapes": int(sum(r["stuck_escapes"] for r in rows)),
         "episodes_without_motion": int(sum(r["distance_m"] < 0.05 for r in rows)),
         "classes_visited": int(visited.sum()), "n_classes": places.n_classes,
+        "eval_starts_in_visited_classes": sum(r["start_class_visited"] == 1 for r in ev),
         "wall_seconds": wall, "paper": PAPER,
     }
     os.makedirs(out, exist_ok=True)
@@ -109,6 +124,15 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     os.replace(tmp, os.path.join(out, "episodes.csv"))
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
     return metrics
+
+
+def _experienced(pose, seen, tree, cfg):
+    """True when a training viewpoint lies within near_m and near_deg of ``pose``."""
+    idx = tree.query_ball_point(pose[:2], cfg.near_m)
+    if not idx:
+        return False
+    diff = np.abs((seen[idx, 2] - pose[2] + np.pi) % (2 * np.pi) - np.pi)
+    return bool((diff <= np.radians(cfg.near_deg)).any())
 
 
 def _plot_path(viz, ws, path, cfg, file):
