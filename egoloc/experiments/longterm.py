@@ -139,7 +139,7 @@ def _plot_path(viz, ws, path, cfg, file):
     x0, y0, x1, y1 = ws.extent
     fig, ax = viz.plt.subplots(figsize=(2 + 0.5 * (x1 - x0), 1 + 0.5 * (y1 - y0)))
     viz.draw_map(ax, ws, rooms=False)
-    episode = np.arange(len(path)) // cfg.n_cycles
+    episode = np.maximum(np.arange(len(path)) - 1, 0) // max(cfg.n_cycles - 1, 1)
     seg = viz.matplotlib.collections.LineCollection(
         np.stack([path[:-1], path[1:]], axis=1), array=episode[1:], cmap="viridis", lw=0.4,
         alpha=0.6)
