@@ -1,0 +1,38 @@
+import csv
+import json
+import os
+
+import numpy as np
+
+from egoloc.experiments import longterm, train
+from egoloc.histogram import HistogramClassifier
+from egoloc.places import GridPlaces
+from egoloc.scene_graph import parse
+from egoloc.workspace import SegmentationNoise
+
+
+def test_walk_metrics_add_up(presets, tmp_path):
+    ws = presets["ws806"]
+    places = GridPlaces(ws)
+    poses = ws.sample_free_poses(300, np.random.default_rng(0))
+    views, ids = ws.render_many(poses, True)
+    noise, rng = SegmentationNoise(), np.random.default_rng(1)
+    clf = HistogramClassifier(places.n_classes).fit(
+        [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
+    path = train.model_path("ws806", "histogram", root=str(tmp_path / "train"))
+    os.makedirs(os.path.dirname(path))
+    clf.save(path)
+    cfg = longterm.LongtermConfig("ws806", "histogram", n_train_episodes=30, n_eval_episodes=12,
+                                  n_particles=500)
+    out = tmp_path / "lt"
+    m = longterm.run(cfg, out=str(out), runs_root=str(tmp_path / "train"), progress=False)
+    rows = list(csv.DictReader(open(out / "episodes.csv")))
+    assert len(rows) == 42 and m["n_eval_visited"] + m["n_eval_not_visited"] == 12
+    train_rows = [r for r in rows if r["phase"] == "train"]
+    assert abs(m["distance_m"] - sum(float(r["distance_m"]) for r in train_rows)) < 1e-6
+    assert m["distance_m"] > 0
+    ev = [r for r in rows if r["phase"] == "eval"]
+    assert m["top1"] == 100.0 * np.mean([int(r["success"]) for r in ev])
+    assert json.load(open(out / "metrics.json"))["stuck_escapes"] == sum(
+        int(r["stuck_escapes"]) for r in rows)
+    assert (out / "path.png").stat().st_size > 10_000
