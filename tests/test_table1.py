@@ -33,3 +33,13 @@ def test_test_episodes_share_start_poses_whatever_their_number(ws801):
     all_starts = table1.start_poses(ws801, 50, cfg.seed, 1)
     np.testing.assert_array_equal(start, all_starts[7])
     assert rng.random() == np.random.default_rng([cfg.seed, 30, 7]).random()
+
+
+def test_table_is_rebuilt_from_the_written_files(tmp_path):
+    rows = [{"workspace": "ws806", "classifier": "gcn", "mode": m, "episode": i,
+             "success": int((i * 7 + len(m)) % 3 == 0)}
+            for m in ("active", "passive", "single") for i in range(30)]
+    cfg = table1.Table1Config(workspaces=("ws806",), classifiers=("gcn",))
+    metrics = table1.write_outputs(rows, {}, cfg, str(tmp_path), 1.0)
+    assert table1.summarise(table1.load_rows(tmp_path / "episodes.csv")) == metrics
+    assert table1.table_markdown(metrics, cfg) in (tmp_path / "table1.md").read_text()

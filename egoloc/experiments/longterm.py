@@ -12,7 +12,6 @@ experienced"); the place class alone is too coarse, the walk visits most classes
 """
 from __future__ import annotations
 
-import csv
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -21,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from egoloc.experiments import write_json
+from egoloc.experiments import write_csv, write_json
 
 PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
 
@@ -116,12 +115,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "metrics.json"), metrics)
-    tmp = os.path.join(out, "episodes.csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, os.path.join(out, "episodes.csv"))
+    write_csv(os.path.join(out, "episodes.csv"), rows)
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
     return metrics
 

@@ -18,7 +18,7 @@ import multiprocessing as mp
 import numpy as np
 from tqdm import tqdm
 
-from egoloc.experiments import write_json, write_text
+from egoloc.experiments import write_csv, write_json, write_text
 
 PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
     ("gcn", "active"): (67.8, 69.2, 68.3, 68.8, 61.6),
@@ -193,12 +193,7 @@ def load_rows(path):
 
 def write_outputs(rows, extra, config, out, wall_s):
     os.makedirs(out, exist_ok=True)
-    tmp = os.path.join(out, "episodes.csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, os.path.join(out, "episodes.csv"))
+    write_csv(os.path.join(out, "episodes.csv"), rows)
     metrics = summarise(rows)
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "jobs": extra,
