@@ -4,6 +4,8 @@ from __future__ import annotations
 import os
 from dataclasses import asdict, dataclass, replace
 
+import numpy as np
+
 from egoloc import dataset
 from egoloc.experiments import write_json, write_text
 from egoloc.experiments.train import CLASSIFIERS, TrainConfig, fit, topk_accuracy
@@ -63,3 +65,19 @@ def _plot(rows, config, path):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     viz.save(fig, path)
+
+
+def noise_probe(workspace="ws806", n_train=10_000, n_test=1_000, levels=(0.0, 1.0), seed=0,
+                data_root="data"):
+    """How much place information survives perception: top-1 of a 10-NN on each map's bag of
+    node features (270 counts), on clean labels (level 0) and perceived ones."""
+    from sklearn.neighbors import KNeighborsClassifier
+    out = {}
+    for level in levels:
+        ds = dataset.get(dataset.DatasetConfig(workspace, n_train, n_test, seed,
+                                               noise_level=level), root=data_root,
+                         progress=False)
+        bag = lambda maps: np.stack([m.x.sum(axis=0) for m in maps])
+        knn = KNeighborsClassifier(10).fit(bag(ds.train.maps), ds.train.y)
+        out[level] = float(np.mean(knn.predict(bag(ds.test.maps)) == ds.test.y))
+    return out
