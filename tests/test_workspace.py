@@ -156,3 +156,15 @@ def test_sampled_pose_prefixes_do_not_depend_on_n(ws801):
     a = ws801.sample_free_poses(3, np.random.default_rng(4))
     b = ws801.sample_free_poses(2000, np.random.default_rng(4))
     np.testing.assert_array_equal(a, b[:3])
+
+
+def test_doorways_connect_the_rooms(presets):
+    """Free space is one connected region but for small pockets behind furniture."""
+    from scipy import ndimage
+    for name, ws in presets.items():
+        lab, _ = ndimage.label(ws.free_map)
+        sizes = np.bincount(lab.ravel())[1:]
+        assert sizes.max() >= 0.95 * sizes.sum(), (name, np.sort(sizes)[::-1][:4])
+        for room in ws.rooms:                    # every room reaches the main region
+            x0, y0, x1, y1 = (int(v / ws.raster_res) for v in room.rect)
+            assert (lab[y0:y1, x0:x1] == sizes.argmax() + 1).any(), (name, room.kind)

@@ -26,7 +26,7 @@ PRESETS = {
 RASTER_M = 0.05   # m, resolution of the free-space raster
 # Bump when the apartments, the renderer or the noise model change what a pose looks like:
 # datasets carry it in their file name, so stale ones are never reused.
-SIM_VERSION = 1
+SIM_VERSION = 2
 
 
 class Workspace:

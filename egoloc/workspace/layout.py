@@ -51,7 +51,8 @@ class _Builder:
         return len(self.boxes) - 1
 
     def blocked(self, rect, room, tall_only=False, margin=0.05):
-        """True when ``rect`` overlaps placed furniture (inflated by margin) or a door zone."""
+        """True when ``rect`` overlaps a door zone or placed furniture (inflated by margin;
+        only furniture over 1.2 m tall with ``tall_only``, for things hung on walls)."""
         x0, y0, x1, y1 = rect
         for i in self.furniture:
             b = self.boxes[i]
@@ -59,10 +60,9 @@ class _Builder:
                 continue
             if x0 < b[3] + margin and b[0] - margin < x1 and y0 < b[4] + margin and b[1] - margin < y1:
                 return True
-        if not tall_only:
-            for d in room.doors:
-                if x0 < d[2] and d[0] < x1 and y0 < d[3] and d[1] < y1:
-                    return True
+        for d in room.doors:      # nothing in a doorway, not even a picture on its lintel
+            if x0 < d[2] and d[0] < x1 and y0 < d[3] and d[1] < y1:
+                return True
         return False
 
 
@@ -164,7 +164,8 @@ def _living(b, room, ext_sides):
             continue
         a = (sofa[0] - room.rect[0] if side in "SN" else sofa[1] - room.rect[1]) + 0.3
         opp = OPPOSITE[side]
-        stand = _against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER, along=a)
+        stand = (_against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER, along=a)
+                 or _against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER))
         if stand is not None:
             tv = _wall_rect(room, opp, (stand[0] - room.rect[0] if opp in "SN"
                                         else stand[1] - room.rect[1]) + 0.1, 1.2, 0.08)
@@ -264,7 +265,8 @@ def _clutter(b, room, ext_sides):
                              OTHER) is not None:
                 break                                                            # lamp / plant
     if room.kind in ("living", "bedroom") and x1 - x0 > 2.6 and y1 - y0 > 2.6:
-        w, d = b.rng.uniform(1.2, 2.2), b.rng.uniform(1.0, 1.8)                 # rug (flat)
+        w = min(b.rng.uniform(1.2, 2.2), x1 - x0 - 0.65)                        # rug (flat)
+        d = min(b.rng.uniform(1.0, 1.8), y1 - y0 - 0.65)
         rx, ry = b.rng.uniform(x0 + 0.3, x1 - 0.3 - w), b.rng.uniform(y0 + 0.3, y1 - 0.3 - d)
         b.add(rx, ry, 0.0, rx + w, ry + d, 0.01, OTHER)
 
@@ -337,6 +339,9 @@ def build_apartment(nx, ny, seed, cell_m=2.0):
             # keep a 1.1 m deep zone inside the room in front of the doorway free
             room.doors.append((gx - 0.1, min(face, face + inward * 1.1),
                                gx + opening + 0.1, max(face, face + inward * 1.1)))
+            # and on the corridor side: nothing hung or stood in the doorway
+            side = yc0 if strip == "S" else yc1
+            corridor.doors.append((gx - 0.1, side - 0.6, gx + opening + 0.1, side + 0.6))
             rooms.append(room)
             x = x_end + INT_WALL
     for strip, (wy0, wy1) in (("S", (yc0 - INT_WALL, yc0)), ("N", (yc1, yc1 + INT_WALL))):
