@@ -104,14 +104,10 @@ def cmd_train(args):
 def cmd_episode(args):
     """One test episode of Table 1 (``--seed`` = its index), printed and optionally drawn."""
     from egoloc import viz
-    from egoloc.episode import TABLE1_ACTIONS, Robot
-    from egoloc.experiments import table1
-    from egoloc.experiments.train import load_classifier
-    from egoloc.places import GridPlaces
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments import make_robot, table1
     from egoloc.planner import NNQPlanner
-    from egoloc.rrpf import RRPF
-    from egoloc.workspace import SegmentationNoise
-    ws = _workspace(args.name)
+    _workspace(args.name)
     if args.seed < 0:
         raise UsageError(f"--seed must be a test-episode index >= 0, got {args.seed}")
     cfg = table1.Table1Config()
@@ -122,18 +118,16 @@ def cmd_episode(args):
         cfg = table1.Table1Config(**{k: tuple(v) if isinstance(v, list) else v
                                      for k, v in fields.items()})
     try:
-        clf = load_classifier(args.name, args.classifier, root=args.runs)
+        robot = make_robot(args.name, args.classifier, TABLE1_ACTIONS, cfg.n_particles,
+                           cfg.n_cycles, cfg.seed, args.runs)
     except FileNotFoundError as e:
         raise UsageError(f"{e} (or `make reproduce`, which trains everything)") from None
-    places = GridPlaces(ws)
-    planner = None
     if args.mode == "active":
         path = table1.planner_path(args.table1, args.name, args.classifier)
         if not os.path.exists(path):
             raise UsageError(f"no trained planner at {path}; run `make reproduce` first")
-        planner = NNQPlanner.load(path)
-    robot = Robot(ws, places, clf, RRPF(ws, places, cfg.n_particles, seed=cfg.seed), planner,
-                  SegmentationNoise(), TABLE1_ACTIONS, cfg.n_cycles)
+        robot.planner = NNQPlanner.load(path)
+    ws, places = robot.ws, robot.places
     start, rng = table1.test_episode(ws, cfg, args.seed)
     res = robot.episode(start, args.mode, rng, record=True)
     print(f"{ws.name} {args.mode} {args.classifier}, test episode {args.seed}:")
@@ -167,6 +161,18 @@ def cmd_longterm(args):
           f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
           f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}), distance "
           f"{m['distance_m']:.1f} m (paper {p['distance_m']}) -> runs/longterm/{args.name}/")
+
+
+def cmd_study(args):
+    from egoloc.experiments import policy_study, table1
+    _workspace(args.name)
+    for clf in ("gcn", "histogram"):
+        if not os.path.exists(table1.planner_path(args.table1, args.name, clf)):
+            raise UsageError(f"no Table 1 planner for {args.name} {clf} under {args.table1}; "
+                             f"run `make reproduce` first")
+    cfg = _config(policy_study.StudyConfig, workspace=args.name,
+                  n_val_episodes=args.val_episodes, n_train_episodes=args.train_episodes)
+    print(policy_study.run(cfg, runs_root=args.runs, table1_dir=args.table1))
 
 
 def cmd_bench(args):
@@ -261,6 +267,15 @@ def build_parser():
     lt.add_argument("--seed", type=_count, default=0)
     lt.add_argument("--runs", default="runs/train", help="trained classifiers")
     lt.set_defaults(func=cmd_longterm)
+
+    st = sub.add_parser("study", help="why the planner helps (validation episodes) "
+                                      "-> runs/policy_study/WS/")
+    st.add_argument("name", nargs="?", default="ws806")
+    st.add_argument("--val-episodes", type=_count, default=1_000)
+    st.add_argument("--train-episodes", type=_count, default=10_000)
+    st.add_argument("--runs", default="runs/train", help="trained classifiers")
+    st.add_argument("--table1", default="runs/table1", help="Table 1's planners")
+    st.set_defaults(func=cmd_study)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.set_defaults(func=cmd_bench)

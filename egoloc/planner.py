@@ -139,24 +139,20 @@ def _knn(words, a, k, wint, index, scratch):
         for j in range(min(post_count[a, w], cap)):
             item = post_ids[a, w, j]
             h = ((item * 2654435761) & 0xFFFFFFFF) >> shift
-            while True:  # linear probing; the table is at most 1/8 full
-                key = keys[h]
-                if key == item:
-                    break
-                if key == -1:
-                    keys[h] = item
-                    vals[h] = 0
-                    used[n_used] = h
-                    n_used += 1
-                    break
+            key = keys[h]
+            while key != item and key != -1:   # linear probing; the table is <= 1/8 full
                 h = (h + 1) & mask
+                key = keys[h]
+            keys[h] = item                       # branch-free insert: vals stay 0 when free
+            used[n_used] = h
+            n_used += key == -1
             vals[h] += wq * wint[post_rank[a, w, j]]
     n = 0
     for u in range(n_used):
         h = used[u]
         item = keys[h]
         sim = vals[h]
-        keys[h] = -1
+        keys[h], vals[h] = -1, 0
         if n == k and (sim < out_sims[k - 1] or (sim == out_sims[k - 1] and item > out_ids[k - 1])):
             continue
         j = n if n < k else k - 1
@@ -304,7 +300,7 @@ class NNQPlanner:
                        np.zeros(shape, np.int64))
         table = 1 << (8 * self.m * self.posting_cap - 1).bit_length()
         self._scratch = (np.full(table, -1, np.int32), np.zeros(table, np.int64),
-                         np.zeros(table, np.int64), np.zeros(self.k, np.int64), np.zeros(self.k, np.int64))
+                         np.zeros(table, np.int32), np.zeros(self.k, np.int64), np.zeros(self.k, np.int64))
         self._n = 0
         self._words = np.zeros((1024, self.m), np.int32)
         self._action = np.zeros(1024, np.int32)

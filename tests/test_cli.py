@@ -31,3 +31,8 @@ def test_render_writes_a_picture(tmp_path):
     out = tmp_path / "v.png"
     assert main(["render", "ws801", "--pose", "5", "3", "90", "--noise", "1", "-o", str(out)]) == 0
     assert out.stat().st_size > 10_000
+
+
+def test_study_without_table1_planners_says_what_to_run(capsys, tmp_path):
+    assert main(["study", "ws806", "--table1", str(tmp_path)]) == 2
+    assert "make reproduce" in capsys.readouterr().err

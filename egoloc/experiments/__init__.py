@@ -34,3 +34,25 @@ def write_csv(path, rows):
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, path)
+
+
+def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=0,
+               runs_root="runs/train", planner=None, unstick=False):
+    """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
+    trained under ``runs_root``, an RRPF of ``n_particles``, the default segmentation noise, and
+    ``planner`` (a fresh NNQPlanner over ``actions`` when None). Raises FileNotFoundError,
+    naming the command that trains it, when the classifier is missing."""
+    from egoloc import workspace
+    from egoloc.episode import Robot
+    from egoloc.experiments.train import load_classifier
+    from egoloc.places import GridPlaces
+    from egoloc.planner import NNQPlanner
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+    ws = workspace.load(ws_name)
+    places = GridPlaces(ws)
+    clf = load_classifier(ws_name, clf_name, root=runs_root)
+    if planner is None:
+        planner = NNQPlanner(len(actions), places.n_classes, seed=seed)
+    return Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
+                 SegmentationNoise(), actions, n_cycles, unstick=unstick)

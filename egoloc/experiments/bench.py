@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from egoloc.experiments import write_json, write_text
+from egoloc.experiments import write_csv, write_json, write_text
 
 
 ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")
@@ -36,32 +36,20 @@ class BenchConfig:
 def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     """Train the planner for cfg.n_episodes and time every cycle's parts; writes timing.csv
     and timing.png; returns the summary dict."""
-    import csv
-
     from tqdm import tqdm
 
-    from egoloc import workspace
-    from egoloc.episode import TABLE1_ACTIONS, Robot
-    from egoloc.experiments.train import load_classifier
-    from egoloc.places import GridPlaces
-    from egoloc.planner import NNQPlanner
-    from egoloc.rrpf import RRPF
-    from egoloc.workspace import SegmentationNoise
-    from egoloc.experiments import train
-    ws = workspace.load(cfg.workspace)
-    places = GridPlaces(ws)
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments import make_robot, train
     if not os.path.exists(train.model_path(cfg.workspace, "gcn", root=runs_root)):
         train.run(train.TrainConfig(cfg.workspace, "gcn", seed=cfg.seed), root=runs_root,
                   progress=progress)            # a fresh clone: train the GCN first
-    clf = load_classifier(cfg.workspace, "gcn", root=runs_root)
-    robot = Robot(ws, places, clf, RRPF(ws, places, 10_000, seed=cfg.seed),
-                  NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed),
-                  SegmentationNoise(), TABLE1_ACTIONS)
+    robot = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 10_000, seed=cfg.seed,
+                       runs_root=runs_root)
+    ws = robot.ws
     starts = ws.sample_free_poses(cfg.n_episodes + 1, np.random.default_rng([cfg.seed, 50]))
     t0 = time.perf_counter()
-    warm = Robot(ws, places, clf, RRPF(ws, places, 100, seed=cfg.seed),
-                 NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed),
-                 SegmentationNoise(), TABLE1_ACTIONS)
+    warm = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 100, seed=cfg.seed,
+                      runs_root=runs_root)
     for i in (0, 10 ** 6):   # a random-action and a greedy episode: every kernel compiles
         warm.episode(starts[-1], "active", np.random.default_rng(0), i, learn=True)
     compile_s = time.perf_counter() - t0
@@ -73,13 +61,10 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
         for t, c in enumerate(res.cycles):
             rows.append([i, t] + [c.times.get(p, 0.0) * 1e3 for p in parts])
     arr = np.array(rows)
-    os.makedirs(out, exist_ok=True)
-    tmp = os.path.join(out, "timing.csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["episode", "cycle"] + [f"{p}_ms" for p in parts])
-        w.writerows([[int(r[0]), int(r[1])] + [f"{v:.4f}" for v in r[2:]] for r in rows])
-    os.replace(tmp, os.path.join(out, "timing.csv"))
+    names = ["episode", "cycle"] + [f"{p}_ms" for p in parts]
+    write_csv(os.path.join(out, "timing.csv"),
+              [dict(zip(names, [int(r[0]), int(r[1])] + [f"{v:.4f}" for v in r[2:]]))
+               for r in rows])
     ep = arr[:, 0]
     total = arr[:, 2 + len(SIM_PARTS):].sum(axis=1)
     first, last = ep < cfg.window, ep >= cfg.n_episodes - cfg.window
@@ -250,6 +235,13 @@ def summary_markdown(c):
                      f"scikit-learn NearestNeighbors {p['sklearn_brute_us']:.0f} us"))
     lines = ["| component | measured | side by side |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c_} |" for a, b, c_ in rows]
+    lo, hi = c["planner"][0], c["planner"][-1]
+    grow = lambda key: hi[key] / lo[key]
+    lines += ["", f"Planner query growth from {lo['size']:,} to {hi['size']:,} triplets: "
+              f"index x{grow('index_us_per_query'):.2f} (posting entries scanned per query "
+              f"{lo['entries_per_query']:.0f} -> {hi['entries_per_query']:.0f}, bounded by "
+              f"m x posting cap), sparse brute force x{grow('brute_us_per_query'):.0f}, "
+              f"scikit-learn x{grow('sklearn_brute_us'):.0f}."]
     lines += ["", "Default segmentation noise, 600 random views per preset:", "",
               "| preset | pixel accuracy | mIoU |", "|---|---|---|"]
     lines += [f"| {k} | {v['pixel_accuracy']:.3f} | {v['miou']:.3f} |"

@@ -46,21 +46,14 @@ class LongtermConfig:
 
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     """The walk; writes metrics.json, episodes.csv and path.png into runs/longterm/WS/."""
-    from egoloc import viz, workspace
-    from egoloc.episode import LONGTERM_ACTIONS, Robot
-    from egoloc.experiments.train import load_classifier
-    from egoloc.places import GridPlaces
-    from egoloc.planner import NNQPlanner
-    from egoloc.rrpf import RRPF
-    from egoloc.workspace import SegmentationNoise
+    from egoloc import viz
+    from egoloc.episode import LONGTERM_ACTIONS
+    from egoloc.experiments import make_robot
 
     out = out or os.path.join("runs", "longterm", cfg.workspace)
-    ws = workspace.load(cfg.workspace)
-    places = GridPlaces(ws)
-    clf = load_classifier(cfg.workspace, cfg.classifier, root=runs_root)
-    robot = Robot(ws, places, clf, RRPF(ws, places, cfg.n_particles, seed=cfg.seed),
-                  NNQPlanner(len(LONGTERM_ACTIONS), places.n_classes, seed=cfg.seed),
-                  SegmentationNoise(), LONGTERM_ACTIONS, cfg.n_cycles, unstick=cfg.unstick)
+    robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
+                       cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
+    ws, places = robot.ws, robot.places
     rng = np.random.default_rng([cfg.seed, 40])
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)

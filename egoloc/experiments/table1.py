@@ -95,21 +95,12 @@ def test_episode(ws, cfg, index):
 
 def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
     """Train the planner of one (workspace, classifier), save it, then test every mode."""
-    from egoloc import workspace
-    from egoloc.experiments.train import load_classifier
-    from egoloc.episode import Robot, TABLE1_ACTIONS
-    from egoloc.places import GridPlaces
-    from egoloc.planner import NNQPlanner
-    from egoloc.rrpf import RRPF
-    from egoloc.workspace import SegmentationNoise
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments import make_robot
 
-    ws = workspace.load(ws_name)
-    places = GridPlaces(ws)
-    clf = load_classifier(ws_name, clf_name, root=runs_root)
-    pf = RRPF(ws, places, n_particles=cfg.n_particles, seed=cfg.seed)
-    planner = NNQPlanner(len(TABLE1_ACTIONS), places.n_classes, seed=cfg.seed)
-    robot = Robot(ws, places, clf, pf, planner, SegmentationNoise(), TABLE1_ACTIONS,
-                  cfg.n_cycles)
+    robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
+                       cfg.seed, runs_root)
+    ws, planner = robot.ws, robot.planner
     t0 = time.perf_counter()
     train_starts = start_poses(ws, cfg.n_train_episodes, cfg.seed, 0)
     train_success = []

@@ -1,0 +1,182 @@
+"""Why the planner helps the GCN but not the histogram (Table 1): a study on validation
+episodes, written to ``runs/policy_study/WS/``.
+
+Validation episodes draw start poses from stream 2 and noise from rng ``[seed, 60, i]``, apart
+from Table 1's training (stream 0) and test (stream 1) episodes, so nothing here is tuned on
+the test set. For one workspace and each classifier, every policy runs the same validation
+episodes:
+
+- ``single`` and ``passive`` (random actions), as in Table 1;
+- ``always a`` for each action a: how much the choice of action matters without any state;
+- ``table1``: the planner Table 1 trained (M = 8), greedy;
+- ``M=m`` / ``P=c``: the planner retrained on Table 1's 10,000 training episodes with m state
+  words / a posting cap of c (Table 1: M = 8, P = 64);
+- ``blind``: the planner retrained with a constant state, so its Q depends on the action only.
+
+Per policy: top-1 with a 95 % Wilson interval, the paired McNemar p against passive, the
+greedy actions' distribution and, for planners, the mean gap between the best and the
+second-best Q of each decision (how sure the planner is of its choice).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from egoloc.experiments import make_robot, write_json, write_text
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    workspace: str = "ws806"
+    classifiers: tuple = ("gcn", "histogram")
+    n_val_episodes: int = 1_000
+    n_train_episodes: int = 10_000     # Table 1's, for the retrained planners
+    m_values: tuple = (4, 16)       # state words of retrained planners (Table 1: 8)
+    cap_values: tuple = (16,)       # posting caps of retrained planners (Table 1: 64)
+    seed: int = 0                      # Table 1's seed: same training stream and particles
+    workers: int = 2
+
+    def __post_init__(self):
+        for name in ("n_val_episodes", "n_train_episodes", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+RETRAINED = {"M": "m", "P": "posting_cap"}   # policy "M=4" retrains with m=4, "P=16" ...
+
+
+class FixedAction:
+    """A policy that always takes one action."""
+    def __init__(self, action):
+        self.action = action
+
+    def act(self, scores, episode, greedy=False):
+        return self.action
+
+
+class BlindPlanner:
+    """An NNQPlanner fed one constant state: its Q depends on the action only."""
+    def __init__(self, planner):
+        self.planner = planner
+        self.state = np.arange(planner.n_classes, 0, -1, dtype=np.float64)
+
+    def act(self, scores, episode, greedy=False):
+        return self.planner.act(self.state, episode, greedy)
+
+    def update(self, s, a, r, s_next, done):
+        return self.planner.update(self.state, a, r, self.state, done)
+
+    def q_values(self, scores):
+        return self.planner.q_values(self.state)
+
+
+class GapRecorder:
+    """Wraps a planner at test time and records, per decision, best minus second-best Q."""
+    def __init__(self, planner):
+        self.planner, self.gaps = planner, []
+
+    def act(self, scores, episode, greedy=False):
+        q = np.sort(self.planner.q_values(scores))
+        self.gaps.append(float(q[-1] - q[-2]))
+        return self.planner.act(scores, episode, greedy)
+
+
+def _run(robot, mode, starts, seed, stream, learn=False):
+    """Successes (n,) bool and the actions taken (n * (L - 1),) of episodes from ``starts``."""
+    success, actions = [], []
+    for i, pose in enumerate(starts):
+        res = robot.episode(pose, mode, np.random.default_rng([seed, stream, i]), i, learn=learn)
+        success.append(res.success)
+        actions += [c.action for c in res.cycles[:-1]]
+    return np.array(success, bool), np.array(actions, int)
+
+
+def _job(cfg, clf_name, policy, runs_root, table1_dir):
+    """Validation results of one (classifier, policy); retrains the planner when asked."""
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments.table1 import planner_path, start_poses
+    from egoloc.planner import NNQPlanner
+    robot = make_robot(cfg.workspace, clf_name, TABLE1_ACTIONS, seed=cfg.seed,
+                       runs_root=runs_root)
+    n_actions, n_classes = len(TABLE1_ACTIONS), robot.places.n_classes
+    mode = "active"
+    if policy in ("single", "passive"):
+        mode = policy
+    elif policy.startswith("always "):
+        robot.planner = FixedAction(int(policy.split()[1]))
+    elif policy == "table1":
+        robot.planner = NNQPlanner.load(planner_path(table1_dir, cfg.workspace, clf_name))
+    else:
+        kw = {"m": 1} if policy == "blind" else {RETRAINED[policy[0]]: int(policy[2:])}
+        fresh = NNQPlanner(n_actions, n_classes, seed=cfg.seed, **kw)
+        robot.planner = BlindPlanner(fresh) if policy == "blind" else fresh
+        _run(robot, "active", start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, 0),
+             cfg.seed, 20, learn=True)
+    recorder = None
+    if mode == "active" and hasattr(robot.planner, "q_values"):
+        robot.planner = recorder = GapRecorder(robot.planner)
+    success, actions = _run(robot, mode, start_poses(robot.ws, cfg.n_val_episodes, cfg.seed, 2),
+                            cfg.seed, 60)
+    return {"classifier": clf_name, "policy": policy, "success": success.tolist(),
+            "action_counts": np.bincount(actions[actions >= 0], minlength=n_actions).tolist(),
+            "mean_q_gap": float(np.mean(recorder.gaps)) if recorder else None}
+
+
+def mcnemar_p(a, b):
+    """Exact two-sided McNemar p of paired successes a, b (bool arrays)."""
+    from scipy.stats import binomtest
+    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
+    return 1.0 if n01 + n10 == 0 else float(binomtest(n01, n01 + n10).pvalue)
+
+
+def policies(cfg):
+    from egoloc.episode import TABLE1_ACTIONS
+    return (["single", "passive"] + [f"always {a}" for a in range(len(TABLE1_ACTIONS))]
+            + ["table1"] + [f"M={m}" for m in cfg.m_values]
+            + [f"P={c}" for c in cfg.cap_values] + ["blind"])
+
+
+def report(results, cfg):
+    """Markdown table per classifier: top-1 [95 % CI], p vs passive, actions, Q gap."""
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments.table1 import wilson
+    lines = [f"# Policy study on {cfg.workspace}: {cfg.n_val_episodes} validation episodes\n",
+             "Actions: " + ", ".join(f"{i} = (r {r:g} deg, f {f:g} m)"
+                                     for i, (r, f) in enumerate(TABLE1_ACTIONS)) + "\n"]
+    for clf in cfg.classifiers:
+        mine = {r["policy"]: r for r in results if r["classifier"] == clf}
+        passive = np.array(mine["passive"]["success"])
+        lines += [f"\n## {clf}\n", "| policy | top-1 % | 95 % CI | p vs passive | "
+                  "action share % (0..8) | mean Q gap |", "|---|---|---|---|---|---|"]
+        for name in policies(cfg):
+            r = mine[name]
+            s = np.array(r["success"])
+            lo, hi = wilson(int(s.sum()), len(s))
+            counts = np.array(r["action_counts"])
+            share = " ".join(f"{100 * c / max(counts.sum(), 1):.0f}" for c in counts)
+            gap = "" if r["mean_q_gap"] is None else f"{r['mean_q_gap']:.4f}"
+            lines.append(f"| {name} | {100 * s.mean():.1f} | {100 * lo:.1f}-{100 * hi:.1f} | "
+                         f"{mcnemar_p(s, passive):.3g} | {share if name != 'single' else ''} "
+                         f"| {gap} |")
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1"):
+    """Every (classifier, policy) job in spawned workers; writes results.json and study.md."""
+    from egoloc.experiments.table1 import _init_worker
+    out = out or os.path.join("runs", "policy_study", cfg.workspace)
+    jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
+    jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_worker) as pool:
+        futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir) for clf, p in jobs]
+        results = [f.result() for f in tqdm(futs, desc=f"policy study {cfg.workspace}")]
+    write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results})
+    text = report(results, cfg)
+    write_text(os.path.join(out, "study.md"), text)
+    return text
