@@ -24,9 +24,13 @@ values to items"), then keeps the k best. Nothing touched depends on N, so a que
 O(M * P) whatever the database size. While no posting of the query's words has overflowed the
 result equals brute force exactly; past that, an item counts only the words under which it is
 still indexed, which biases retrieval towards recent items - whose q values are the fresher.
-P = 64 by default: the paper's 10,000 episodes x 4 cycles give 40,000 triplets, about 55 entries
-per (action, word) for 9 actions and 648 classes, so most postings never overflow, while a
-saturated query scans at most 512 entries (a few us).
+P = 16 by default: a saturated query scans at most M * P = 128 entries, so a query costs little
+more than the call itself, whatever the database (``make bench``: within 1.5x from 10^2 to 10^6
+triplets). Table 1's 10,000 training episodes store 30,000 triplets, on average 41 per
+(action, word) on ws801, so busy postings overflow and retrieval leans to each word's 16 most
+recent items. On 1,000 validation episodes of ws806 (``egoloc study``) that cost nothing
+measurable against P = 64: GCN 33.8 % against 31.2 % top-1 (paired McNemar p = 0.19),
+histogram 12.2 % against 13.6 % (p = 0.35).
 
 Q estimate. Q(s, a) = mean q of the k = 4 most similar items of action a; the mean of fewer
 when fewer share a word with s; `q_init` (0.0) when none does.
@@ -282,7 +286,7 @@ class NNQPlanner:
     """
 
     def __init__(self, n_actions, n_classes, k=4, m=8, alpha=0.1, gamma=0.9, q_init=0.0,
-                 posting_cap=64, n_random_episodes=25, seed=0):
+                 posting_cap=16, n_random_episodes=25, seed=0):
         if not 1 <= m <= min(n_classes, _MAX_M):
             raise ValueError(f"m={m} must be in 1..{min(n_classes, _MAX_M)}")
         if min(k, posting_cap, n_actions) < 1:
@@ -441,7 +445,7 @@ def _best_us(fn, n, repeats):
 
 
 def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=648, n_actions=9,
-                      posting_cap=64, repeats=5, seed=0):
+                      posting_cap=16, repeats=5, seed=0):
     """Query time of the bounded index against a brute-force scan, per database size.
 
     Each planner holds `size` synthetic PF-like triplets (`_synthetic_words`) spread evenly over

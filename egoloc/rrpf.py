@@ -231,7 +231,9 @@ class RRPF:
     Randomness: a pool of float32 standard normals (noise needs no more digits, and it halves
     the kernels' memory traffic) and one of float64 uniforms, drawn once from ``seed``; every
     call takes the next slice (a pool that runs out restarts at an offset drawn from the same
-    generator), so the same seed and calls give identical particles.
+    generator, or from the episode's generator after ``reset(rng)``), so the same seed and
+    calls give identical particles, and an episode started by ``reset(rng)`` replays alike
+    whatever the filter ran before it.
     """
 
     def __init__(self, ws, places, n_particles=10_000, seed=0,
@@ -273,6 +275,7 @@ class RRPF:
                                                           dtype=np.float32),
                        "uniform": self.rng.random(max(pool_size >> 4, 8 * self.n))}
         self._offsets = {"normal": 0, "uniform": 0}
+        self._restart_rng = self.rng           # where a pool that runs out restarts
         self._P, self._Q = np.empty((5, self.n)), np.empty((5, self.n))
         self._cls, self._cls_q = np.empty(self.n, np.int32), np.empty(self.n, np.int32)
         self._pooled = np.empty(self.n_classes)
@@ -284,7 +287,7 @@ class RRPF:
         """The next ``size`` pre-drawn numbers of pool ``kind`` (a view)."""
         pool, off = self._pools[kind], self._offsets[kind]
         if off + size > pool.shape[0]:
-            off = int(self.rng.integers(0, pool.shape[0] - size + 1))
+            off = int(self._restart_rng.integers(0, pool.shape[0] - size + 1))
         self._offsets[kind] = off + size
         return pool[off:off + size]
 
@@ -302,6 +305,7 @@ class RRPF:
             u = rng.random((4, self.n))
             for kind, pool in self._pools.items():
                 self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
+            self._restart_rng = rng
         else:
             u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
         k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)

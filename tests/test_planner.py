@@ -176,10 +176,10 @@ def test_benchmark_small():
 
 @pytest.mark.slow
 def test_benchmark_query_time_is_flat():
-    # the postings fill up until ~1e5 triplets (entries scanned 1 -> 512 = m * posting_cap);
+    # the postings fill up before ~1e5 triplets (entries scanned 1 -> 128 = m * posting_cap);
     # from there on the index's query time is flat while brute force keeps growing
     small, mid, big = benchmark_queries(sizes=(100, 100_000, 1_000_000))
-    assert small["entries_per_query"] < mid["entries_per_query"] <= big["entries_per_query"] == 8 * 64
+    assert small["entries_per_query"] < mid["entries_per_query"] <= big["entries_per_query"] == 8 * 16
     assert big["index_us_per_query"] <= 1.5 * mid["index_us_per_query"]
     assert big["brute_us_per_query"] >= 5 * mid["brute_us_per_query"]
     assert big["index_us_q_values"] < 1000 and big["fill_s"] < 30

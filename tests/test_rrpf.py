@@ -191,6 +191,27 @@ def test_same_seed_same_particles(ws801, places):
     assert not np.array_equal(states[0]["x"], states[2]["x"])
 
 
+def test_episode_replays_alike_when_a_pool_runs_out(ws801, places):
+    # a pool of 3 predicts' worth of normals: every episode runs past its end at some offset
+    rng = np.random.default_rng(4)
+    rrs = [reciprocal_ranks(rng.standard_normal(places.n_classes)) for _ in range(4)]
+
+    def episode(pf, seed):
+        pf.reset(np.random.default_rng(seed))
+        for rr in rrs:
+            pf.predict((0.3, 0.5))
+            pf.update(rr)
+        return pf.state()
+
+    fresh = rrpf.RRPF(ws801, places, n_particles=1000, seed=0, pool_size=6000)
+    used = rrpf.RRPF(ws801, places, n_particles=1000, seed=0, pool_size=6000)
+    for seed in range(5):                       # a different history before the episode
+        episode(used, 100 + seed)
+    a, b = episode(fresh, 7), episode(used, 7)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
+
+
 def test_class_scores_is_max_pool(ws801, places):
     pf = rrpf.RRPF(ws801, places, n_particles=5000, seed=2)
     rng = np.random.default_rng(3)

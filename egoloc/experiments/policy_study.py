@@ -10,7 +10,7 @@ episodes:
 - ``always a`` for each action a: how much the choice of action matters without any state;
 - ``table1``: the planner Table 1 trained (M = 8), greedy;
 - ``M=m`` / ``P=c``: the planner retrained on Table 1's 10,000 training episodes with m state
-  words / a posting cap of c (Table 1: M = 8, P = 64);
+  words / a posting cap of c (Table 1: M = 8, P = 16);
 - ``blind``: the planner retrained with a constant state, so its Q depends on the action only.
 
 Per policy: top-1 with a 95 % Wilson interval, the paired McNemar p against passive, the
@@ -37,7 +37,7 @@ class StudyConfig:
     n_val_episodes: int = 1_000
     n_train_episodes: int = 10_000     # Table 1's, for the retrained planners
     m_values: tuple = (4, 16)       # state words of retrained planners (Table 1: 8)
-    cap_values: tuple = (16,)       # posting caps of retrained planners (Table 1: 64)
+    cap_values: tuple = (64,)       # posting caps of retrained planners (Table 1: 16)
     seed: int = 0                      # Table 1's seed: same training stream and particles
     workers: int = 2
 
