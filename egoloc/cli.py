@@ -159,8 +159,10 @@ def cmd_longterm(args):
     f = lambda v: "n/a" if v is None else f"{v:.1f}"
     print(f"{args.name} long-term walk: top-1 {f(m['top1'])} (paper {p['top1']}), visited "
           f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
-          f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}), distance "
-          f"{m['distance_m']:.1f} m (paper {p['distance_m']}) -> runs/longterm/{args.name}/")
+          f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}) "
+          f"[by class: visited {f(m['top1_class_visited'])}, not visited "
+          f"{f(m['top1_class_not_visited'])}], distance {m['distance_m']:.1f} m "
+          f"(paper {p['distance_m']}) -> runs/longterm/{args.name}/")
 
 
 def cmd_study(args):

@@ -36,3 +36,7 @@ def test_walk_metrics_add_up(presets, tmp_path):
     assert json.load(open(out / "metrics.json"))["stuck_escapes"] == sum(
         int(r["stuck_escapes"]) for r in rows)
     assert (out / "path.png").stat().st_size > 10_000
+    by_class = [r for r in ev if r["start_class_visited"] == "1"]
+    if by_class:
+        assert m["top1_class_visited"] == 100.0 * np.mean([int(r["success"]) for r in by_class])
+    assert m["eval_starts_in_visited_classes"] == len(by_class)

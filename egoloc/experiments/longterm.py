@@ -8,7 +8,8 @@ the same walk. Dead ends: a drive stopped by an obstacle within 5 cm counts as s
 
 An evaluation start pose counts as visited when some training viewpoint lay within
 ``near_m`` metres and ``near_deg`` degrees of it (the paper: "coordinates that the robot had
-experienced"); the place class alone is too coarse, the walk visits most classes.
+experienced"); the split by place class (was the start pose's class ever the robot's class
+during training?) is reported too, though the walk visits most classes.
 """
 from __future__ import annotations
 
@@ -103,6 +104,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
         "episodes_without_motion": int(sum(r["distance_m"] < 0.05 for r in rows)),
         "classes_visited": int(visited.sum()), "n_classes": places.n_classes,
         "eval_starts_in_visited_classes": sum(r["start_class_visited"] == 1 for r in ev),
+        "top1_class_visited": pct([r for r in ev if r["start_class_visited"] == 1]),
+        "top1_class_not_visited": pct([r for r in ev if r["start_class_visited"] == 0]),
         "wall_seconds": wall, "paper": PAPER,
     }
     os.makedirs(out, exist_ok=True)
