@@ -451,7 +451,7 @@ def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=6
     Each planner holds `size` synthetic PF-like triplets (`_synthetic_words`) spread evenly over
     the actions; query i asks action i % n_actions. Brute force = a sparse dot product with every
     stored RR vector of the action (scipy CSR), then the k best. Times are the best of `repeats`
-    rounds. Returns, per size, a dict: size; fill_s (bulk insert, s); index_us_per_query (one
+    rounds, each round timing every size in turn. Returns, per size, a dict: size; fill_s (bulk insert, s); index_us_per_query (one
     Q(s, a) through `q_value`, us); index_us_q_values (all actions through `q_values`, us);
     brute_us_per_query (us); entries_per_query (posting entries one query scans, <= m *
     posting_cap); exact_frac (queries whose k best similarities equal brute force's);
@@ -467,7 +467,7 @@ def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=6
     compile_s = time.perf_counter() - t0
     queries = _synthetic_words(n_queries, n_classes, warm.m, seed + 1)
     query_scores = [_words_to_scores(w, n_classes) for w in queries]
-    results = []
+    built = []
     for size in sizes:
         planner = NNQPlanner(n_actions, n_classes, posting_cap=posting_cap, seed=seed)
         words = _synthetic_words(size, n_classes, planner.m, seed)
@@ -482,22 +482,29 @@ def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=6
             csr.append(scipy.sparse.csr_matrix(
                 (data, mine.ravel(), np.arange(0, mine.size + 1, planner.m)), shape=(len(mine), n_classes)))
 
-        def brute(i):
+        def brute(i, planner=planner, csr=csr):
             qvec = np.zeros(n_classes, np.int64)
             qvec[queries[i]] = planner._wint
             sims = csr[i % n_actions] @ qvec
             best = sims[np.argpartition(-sims, min(planner.k, len(sims)) - 1)[:planner.k]]
             return np.sort(best[best > 0])[::-1] / planner._sim_scale
 
-        index_us = _best_us(lambda i: planner.q_value(query_scores[i], i % n_actions), n_queries, repeats)
-        all_us = _best_us(lambda i: planner.q_values(query_scores[i]), n_queries, repeats)
-        brute_us = _best_us(brute, n_queries, repeats)
+        timed = {"index_us_per_query": lambda i, p=planner: p.q_value(query_scores[i], i % n_actions),
+                 "index_us_q_values": lambda i, p=planner: p.q_values(query_scores[i]),
+                 "brute_us_per_query": brute}
+        built.append((size, fill_s, planner, brute, timed))
+    best = [dict.fromkeys(b[4], np.inf) for b in built]
+    for _ in range(repeats):         # sizes interleaved: a noisy spell hits them all alike
+        for (_, _, _, _, timed), out in zip(built, best):
+            for key, fn in timed.items():
+                out[key] = min(out[key], _best_us(fn, n_queries, 1))
+    results = []
+    for (size, fill_s, planner, brute, _), times in zip(built, best):
         count = np.minimum(planner._index[2], planner.posting_cap)
         entries = np.mean([count[i % n_actions, queries[i]].sum() for i in range(n_queries)])
         pairs = [(planner.neighbours(query_scores[i], i % n_actions)[1], brute(i)) for i in range(n_queries)]
         results.append(dict(
-            size=size, fill_s=fill_s, index_us_per_query=index_us, index_us_q_values=all_us,
-            brute_us_per_query=brute_us, entries_per_query=float(entries),
+            size=size, fill_s=fill_s, **times, entries_per_query=float(entries),
             exact_frac=float(np.mean([np.array_equal(f, b) for f, b in pairs])),
             sim_ratio=float(np.mean([f.sum() / b.sum() for f, b in pairs if len(b)])),
             compile_s=compile_s))

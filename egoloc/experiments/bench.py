@@ -68,6 +68,8 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     ep = arr[:, 0]
     total = arr[:, 2 + len(SIM_PARTS):].sum(axis=1)
     first, last = ep < cfg.window, ep >= cfg.n_episodes - cfg.window
+    mid0 = (cfg.n_episodes - cfg.window) // 2
+    middle = (ep >= mid0) & (ep < mid0 + cfg.window)
     summary = {"compile_s": compile_s, "n_cycles": len(rows), "planner_items": robot.planner.n_items}
     for j, p in enumerate(parts + ("total_ABCD",)):
         v = total if p == "total_ABCD" else arr[:, 2 + j]
@@ -80,9 +82,47 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
         summary[p] = {"median_ms": float(np.median(v[keep])),
                       "p99_ms": float(np.percentile(v[keep], 99)),
                       "last_over_first": float(np.median(v[keep & last]) /
-                                               np.median(v[keep & first]))}
+                                               np.median(v[keep & first])),
+                      "last_over_middle": float(np.median(v[keep & last]) /
+                                                np.median(v[keep & middle]))}
+    summary["planner_fill"] = planner_fill(robot.planner, cfg)
     _plot_timing(arr, parts, cfg, os.path.join(out, "timing.png"))
     return summary
+
+
+def planner_fill(planner, cfg, n_queries=1000, repeats=5):
+    """Why planning grows while the index fills: the same query states (stored states of the
+    trained planner) against its index as it stood after 1 window, half the run and the whole
+    run of episodes (rebuilt from the first items; keyed "N episodes"): posting entries one
+    Q(s, a) scans, and us per all-actions query (best of ``repeats``, sizes interleaved)."""
+    from egoloc.planner import NNQPlanner, _words_to_scores
+    n = planner.n_items
+    per_episode = n / cfg.n_episodes
+    cuts = {f"{e} episodes": e for e in (cfg.window, cfg.n_episodes // 2, cfg.n_episodes)}
+    rng = np.random.default_rng(cfg.seed)
+    picks = rng.choice(n, min(n_queries, n), replace=False)
+    states = [_words_to_scores(planner._words[i], planner.n_classes) for i in picks]
+    built = {}
+    for name, episodes in cuts.items():
+        k = int(round(episodes * per_episode))
+        p = NNQPlanner(**planner.get_params())
+        p._add_words(planner._words[:k], planner._action[:k], planner._q[:k])
+        built[name] = p
+    best = {name: np.inf for name in cuts}
+    for _ in range(repeats):
+        for name, p in built.items():
+            t0 = time.perf_counter()
+            for st in states:
+                p.q_values(st)
+            best[name] = min(best[name], (time.perf_counter() - t0) / len(states))
+    out = {}
+    for name, p in built.items():
+        count = np.minimum(p._index[2], p.posting_cap)
+        top = [np.argsort(-st, kind="stable")[:p.m] for st in states]
+        out[name] = {"items": p.n_items, "us_all_actions": best[name] * 1e6,
+                     "entries_per_query": float(np.mean([count[:, w].sum() / p.n_actions
+                                                         for w in top]))}
+    return out
 
 
 def _plot_timing(arr, parts, cfg, path):
@@ -237,8 +277,10 @@ def summary_markdown(c):
     lines += [f"| {a} | {b} | {c_} |" for a, b, c_ in rows]
     lo, hi = c["planner"][0], c["planner"][-1]
     grow = lambda key: hi[key] / lo[key]
+    index_us = [p["index_us_per_query"] for p in c["planner"]]
     lines += ["", f"Planner query growth from {lo['size']:,} to {hi['size']:,} triplets: "
-              f"index x{grow('index_us_per_query'):.2f} (posting entries scanned per query "
+              f"index x{grow('index_us_per_query'):.2f}, slowest / fastest size "
+              f"x{max(index_us) / min(index_us):.2f} (posting entries scanned per query "
               f"{lo['entries_per_query']:.0f} -> {hi['entries_per_query']:.0f}, bounded by "
               f"m x posting cap), sparse brute force x{grow('brute_us_per_query'):.0f}, "
               f"scikit-learn x{grow('sklearn_brute_us'):.0f}."]
@@ -251,14 +293,20 @@ def summary_markdown(c):
 
 def cycle_markdown(c, cfg):
     lines = ["| part | median ms | p99 ms | median last / first "
-             f"{cfg.window} episodes |", "|---|---|---|---|"]
+             f"{cfg.window} episodes | last / middle {cfg.window} |", "|---|---|---|---|---|"]
     for p in SIM_PARTS + ROBOT_PARTS + ("total_ABCD",):
         v = c[p]
         name = {"total_ABCD": "**total A+B+C+D**"}.get(p, p.replace("_", " "))
         if p in SIM_PARTS:
             name += " (simulator)"
         lines.append(f"| {name} | {v['median_ms']:.3f} | {v['p99_ms']:.3f} | "
-                     f"{v['last_over_first']:.2f} |")
+                     f"{v['last_over_first']:.2f} | {v['last_over_middle']:.2f} |")
+    fill = c["planner_fill"]
+    lines += ["", "Planning against the index as it filled (the same query states; "
+              "`planner_fill`):", "", "| index after | triplets | posting entries per Q(s, a) "
+              "| us per all-actions query |", "|---|---|---|---|"]
+    lines += [f"| {name} | {f['items']} | {f['entries_per_query']:.1f} | "
+              f"{f['us_all_actions']:.1f} |" for name, f in fill.items()]
     return "\n".join(lines)
 
 
