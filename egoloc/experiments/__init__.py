@@ -37,11 +37,12 @@ def write_csv(path, rows):
 
 
 def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=0,
-               runs_root="runs/train", planner=None, unstick=False):
+               runs_root="runs/train", planner=None, unstick=False, train_missing=False):
     """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
     trained under ``runs_root``, an RRPF of ``n_particles``, the default segmentation noise, and
-    ``planner`` (a fresh NNQPlanner over ``actions`` when None). Raises FileNotFoundError,
-    naming the command that trains it, when the classifier is missing."""
+    ``planner`` (a fresh NNQPlanner over ``actions`` when None). A missing classifier is
+    trained first with the defaults of ``egoloc train`` when ``train_missing``; otherwise
+    FileNotFoundError names the command that trains it."""
     from egoloc import workspace
     from egoloc.episode import Robot
     from egoloc.experiments.train import load_classifier
@@ -49,8 +50,11 @@ def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=
     from egoloc.planner import NNQPlanner
     from egoloc.rrpf import RRPF
     from egoloc.workspace import SegmentationNoise
+    from egoloc.experiments import train
     ws = workspace.load(ws_name)
     places = GridPlaces(ws)
+    if train_missing and not os.path.exists(train.model_path(ws_name, clf_name, root=runs_root)):
+        train.run(train.TrainConfig(ws_name, clf_name, seed=seed), root=runs_root)
     clf = load_classifier(ws_name, clf_name, root=runs_root)
     if planner is None:
         planner = NNQPlanner(len(actions), places.n_classes, seed=seed)

@@ -39,12 +39,9 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     from tqdm import tqdm
 
     from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments import make_robot, train
-    if not os.path.exists(train.model_path(cfg.workspace, "gcn", root=runs_root)):
-        train.run(train.TrainConfig(cfg.workspace, "gcn", seed=cfg.seed), root=runs_root,
-                  progress=progress)            # a fresh clone: train the GCN first
+    from egoloc.experiments import make_robot
     robot = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 10_000, seed=cfg.seed,
-                       runs_root=runs_root)
+                       runs_root=runs_root, train_missing=True)   # a fresh clone trains first
     ws = robot.ws
     starts = ws.sample_free_poses(cfg.n_episodes + 1, np.random.default_rng([cfg.seed, 50]))
     t0 = time.perf_counter()

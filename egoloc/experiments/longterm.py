@@ -53,7 +53,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
 
     out = out or os.path.join("runs", "longterm", cfg.workspace)
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
-                       cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
+                       cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick,
+                       train_missing=True)        # a fresh clone trains the classifier first
     ws, places = robot.ws, robot.places
     rng = np.random.default_rng([cfg.seed, 40])
     pose = ws.sample_free_poses(1, rng)[0]
