@@ -162,7 +162,7 @@ def cmd_longterm(args):
           f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}) "
           f"[by class: visited {f(m['top1_class_visited'])}, not visited "
           f"{f(m['top1_class_not_visited'])}], distance {m['distance_m']:.1f} m "
-          f"(paper {p['distance_m']}) -> runs/longterm/{args.name}/")
+          f"(paper {p['distance_m']}) -> {longterm.default_out(cfg)}/")
 
 
 def cmd_study(args):

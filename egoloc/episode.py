@@ -31,6 +31,7 @@ TABLE1_ACTIONS = ((0.0, 1.0), (30.0, 0.0), (-30.0, 0.0), (90.0, 0.0), (-90.0, 0.
 LONGTERM_ACTIONS = ((0.0, 0.5), (0.0, 1.5), (30.0, 0.3), (-35.0, 0.3), (80.0, 1.0),
                     (-85.0, 1.0), (140.0, 0.0), (-145.0, 0.0), (180.0, 0.0))
 
+STUCK_M = 0.05   # m: a drive that an obstacle stopped this short leaves the robot stuck
 PARTS = ("render", "noise", "A_preprocess", "B_filter", "C_plan", "D_retrain")
 
 
@@ -65,7 +66,7 @@ class Robot:
 
     def __init__(self, ws, places, classifier, pf, planner=None, noise=None,
                  actions=TABLE1_ACTIONS, n_cycles=4, unstick=False):
-        """unstick: after a drive that an obstacle stopped within 5 cm, replace the next
+        """unstick: after a drive that an obstacle stopped within STUCK_M, replace the next
         action by a random turn in place (the long-term walk's dead-end escape)."""
         if n_cycles < 1:
             raise ValueError(f"an episode needs at least one cycle, got {n_cycles}")
@@ -133,7 +134,7 @@ class Robot:
             prev = (state, action)
             pose, info = self.ws.step(pose, self.actions[action], rng)
             cycle.forward, cycle.collided = info["forward"], info["collided"]
-            self.blocked = info["collided"] and info["forward"] < 0.05
+            self.blocked = info["collided"] and info["forward"] < STUCK_M
             t7 = clock()
             self.pf.predict(info)
             times["B_filter"] += clock() - t7

@@ -45,13 +45,19 @@ class LongtermConfig:
                              f"{self.n_train_episodes} / {self.n_eval_episodes}")
 
 
+def default_out(cfg):
+    """runs/longterm/WS/, or runs/longterm/WS-no-unstick/ for a walk without the escape."""
+    return os.path.join("runs", "longterm", cfg.workspace + ("" if cfg.unstick else "-no-unstick"))
+
+
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
-    """The walk; writes metrics.json, episodes.csv and path.png into runs/longterm/WS/."""
+    """The walk; writes metrics.json, episodes.csv and path.png into ``out`` (by default
+    ``default_out(cfg)``)."""
     from egoloc import viz
-    from egoloc.episode import LONGTERM_ACTIONS
+    from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
     from egoloc.experiments import make_robot
 
-    out = out or os.path.join("runs", "longterm", cfg.workspace)
+    out = out or default_out(cfg)
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
                        cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick,
                        train_missing=True)        # a fresh clone trains the classifier first
@@ -83,6 +89,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
                      "start_class_visited": int(visited[start_class]) if not training else "",
                      "distance_m": round(sum(c.forward for c in moves), 4),
                      "collisions": sum(c.collided for c in moves),
+                     "stuck": sum(c.collided and c.forward < STUCK_M for c in moves),
                      "stuck_escapes": sum(c.unstuck for c in moves),
                      "x": round(float(res.cycles[-1].pose[0]), 3),
                      "y": round(float(res.cycles[-1].pose[1]), 3)})
@@ -101,6 +108,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
         "distance_m": float(sum(r["distance_m"] for r in train)),
         "train_top1_last_1000": pct(train[-1000:]),
         "collisions_per_episode": float(np.mean([r["collisions"] for r in rows])),
+        "stuck_per_episode": float(np.mean([r["stuck"] for r in rows])),
         "stuck_escapes": int(sum(r["stuck_escapes"] for r in rows)),
         "episodes_without_motion": int(sum(r["distance_m"] < 0.05 for r in rows)),
         "classes_visited": int(visited.sum()), "n_classes": places.n_classes,
