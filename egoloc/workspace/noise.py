@@ -10,7 +10,7 @@ seeded effects imitate its typical errors, each scaled by ``level`` (0 = clean):
 4. spurious blobs of a wrong class.
 
 Level 1.0 is the calibrated default: pixel accuracy 0.78-0.82 over random views of the presets
-(see ``egoloc noise-stats`` and tests/test_noise.py).
+(see the noise table of ``make bench`` and tests/test_noise.py).
 """
 from __future__ import annotations
 
