@@ -4,7 +4,9 @@ State. A particle filter's per-class score vector s (K,) is read as visual words
 classes, with reciprocal-rank weights 1/(rank+1) (rank 0 = best, ties to the lower class index).
 M = 8 by default: the weights fall as 1/(r+1), so the top 8 ranks hold 93 % of the squared norm
 of the full RR vector (sum 1/(r+1)^2 = 1.53 of pi^2/6 = 1.64) and thus dominate any dot product
-between two states, while 8 words keep a query to 8 short posting scans.
+between two states, while 8 words keep a query to 8 short posting scans. Measured on 1,000
+validation episodes of ws806 (``egoloc study``), M = 4 / 8 / 16 give the same top-1 within
+noise: GCN 32.1 / 32.2 / 32.3 %, histogram 13.0 / 13.0 / 14.2 %.
 
 Similarity. sim(x, y) = sum over shared words of w_x * w_y (dot product of the sparse RR vectors).
 It is computed exactly in integers: rank r weighs L // (r+1) with L = lcm(1..M), and the float
@@ -28,9 +30,9 @@ P = 16 by default: a saturated query scans at most M * P = 128 entries, so a que
 more than the call itself, whatever the database (``make bench``: within 1.5x from 10^2 to 10^6
 triplets). Table 1's 10,000 training episodes store 30,000 triplets, on average 41 per
 (action, word) on ws801, so busy postings overflow and retrieval leans to each word's 16 most
-recent items. On 1,000 validation episodes of ws806 (``egoloc study``) that cost nothing
-measurable against P = 64: GCN 33.8 % against 31.2 % top-1 (paired McNemar p = 0.19),
-histogram 12.2 % against 13.6 % (p = 0.35).
+recent items. On 1,000 validation episodes of ws806 (``egoloc study``) that costs nothing
+measurable against P = 64: GCN 32.2 % against 32.0 % top-1 (paired McNemar p = 0.96),
+histogram 13.0 % against 12.1 % (p = 0.58).
 
 Q estimate. Q(s, a) = mean q of the k = 4 most similar items of action a; the mean of fewer
 when fewer share a word with s; `q_init` (0.0) when none does.
