@@ -36,8 +36,8 @@ class StudyConfig:
     classifiers: tuple = ("gcn", "histogram")
     n_val_episodes: int = 1_000
     n_train_episodes: int = 10_000     # Table 1's, for the retrained planners
-    m_values: tuple = (4, 16)       # state words of retrained planners (Table 1: 8)
-    cap_values: tuple = (64,)       # posting caps of retrained planners (Table 1: 16)
+    m_values: tuple = (4, 16)          # state words of retrained planners (Table 1: 8)
+    cap_values: tuple = (64,)          # posting caps of retrained planners (Table 1: 16)
     seed: int = 0                      # Table 1's seed: same training stream and particles
     workers: int = 2
 
