@@ -407,6 +407,17 @@ class NNQPlanner:
             self.update(s, a, r, s_next, done)
         return self
 
+    def first_items(self, n):
+        """A new planner (same parameters) holding this one's first n triplets: the index as it
+        stood after n updates, rebuilt by re-insertion as `load` does."""
+        planner = type(self)(**self.get_params())
+        planner._add_words(self._words[:n], self._action[:n], self._q[:n])
+        return planner
+
+    def posting_lengths(self):
+        """(n_actions, K) int64: entries a query scans in each (action, word) posting."""
+        return np.minimum(self._index[2], self.posting_cap)
+
     def save(self, path):
         """Write params, triplets and RNG state to an .npz (np.savez, no pickle)."""
         n = self._n
@@ -502,7 +513,7 @@ def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=6
                 out[key] = min(out[key], _best_us(fn, n_queries, 1))
     results = []
     for (size, fill_s, planner, brute, _), times in zip(built, best):
-        count = np.minimum(planner._index[2], planner.posting_cap)
+        count = planner.posting_lengths()
         entries = np.mean([count[i % n_actions, queries[i]].sum() for i in range(n_queries)])
         pairs = [(planner.neighbours(query_scores[i], i % n_actions)[1], brute(i)) for i in range(n_queries)]
         results.append(dict(

@@ -183,3 +183,19 @@ def test_benchmark_query_time_is_flat():
     assert big["index_us_per_query"] <= 1.5 * mid["index_us_per_query"]
     assert big["brute_us_per_query"] >= 5 * mid["brute_us_per_query"]
     assert big["index_us_q_values"] < 1000 and big["fill_s"] < 30
+
+
+def test_first_items_has_the_index_of_the_planner_after_n_updates():
+    rng = np.random.default_rng(3)
+    steps = [(rng.random(20), int(rng.integers(4)), float(rng.choice([-1, 1])), rng.random(20),
+              bool(rng.random() < 0.3)) for _ in range(60)]
+    full = NNQPlanner(4, 20, posting_cap=4, seed=1).learn(steps)
+    early = full.first_items(25)
+    after_25 = NNQPlanner(4, 20, posting_cap=4, seed=1).learn(steps[:25])
+    assert early.n_items == after_25.n_items == 25
+    np.testing.assert_array_equal(early.posting_lengths(), after_25.posting_lengths())
+    assert early.posting_lengths().sum() < full.posting_lengths().sum() <= 4 * 20 * 4
+    probe = steps[3][0]                  # same neighbours; q as the full run left them
+    ids, _ = early.neighbours(probe, steps[3][1])
+    np.testing.assert_array_equal(ids, after_25.neighbours(probe, steps[3][1])[0])
+    assert early.q_value(probe, steps[3][1]) == np.mean(full._q[ids])

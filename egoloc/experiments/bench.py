@@ -92,7 +92,7 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
     trained planner) against its index as it stood after 1 window, half the run and the whole
     run of episodes (rebuilt from the first items; keyed "N episodes"): posting entries one
     Q(s, a) scans, and us per all-actions query (best of ``repeats``, sizes interleaved)."""
-    from egoloc.planner import NNQPlanner, _words_to_scores
+    from egoloc.planner import _words_to_scores
     n = planner.n_items
     per_episode = n / cfg.n_episodes
     cuts = {f"{e} episodes": e for e in (cfg.window, cfg.n_episodes // 2, cfg.n_episodes)}
@@ -101,10 +101,7 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
     states = [_words_to_scores(planner._words[i], planner.n_classes) for i in picks]
     built = {}
     for name, episodes in cuts.items():
-        k = int(round(episodes * per_episode))
-        p = NNQPlanner(**planner.get_params())
-        p._add_words(planner._words[:k], planner._action[:k], planner._q[:k])
-        built[name] = p
+        built[name] = planner.first_items(int(round(episodes * per_episode)))
     best = {name: np.inf for name in cuts}
     for _ in range(repeats):
         for name, p in built.items():
@@ -114,7 +111,7 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
             best[name] = min(best[name], (time.perf_counter() - t0) / len(states))
     out = {}
     for name, p in built.items():
-        count = np.minimum(p._index[2], p.posting_cap)
+        count = p.posting_lengths()
         top = [np.argsort(-st, kind="stable")[:p.m] for st in states]
         out[name] = {"items": p.n_items, "us_all_actions": best[name] * 1e6,
                      "entries_per_query": float(np.mean([count[:, w].sum() / p.n_actions
