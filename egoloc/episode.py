@@ -4,7 +4,7 @@ One cycle, as the robot runs it::
 
     view -> (segmentation noise) -> parse -> classifier -> reciprocal ranks -> RRPF.update
          -> state = per-class max-pooled particle scores -> planner -> action -> ws.step
-         -> RRPF.predict(odometry)
+         -> RRPF.predict(commanded action, bump report)
 
 Modes: ``active`` (the planner chooses; learns when training), ``passive`` (random actions),
 ``single`` (stop after the first viewpoint). The reward is +1 when the filter's top-1 class at
@@ -22,9 +22,9 @@ from egoloc.scene_graph import parse
 
 MODES = ("active", "passive", "single")
 
-# Table 1 action set: (rotate deg, forward m). More rotations than the paper's long-term set
-# (DESIGN.md), as the paper's first set had: four turns in place, four turn-and-drive moves and
-# a plain drive, so the robot can both look around and change its viewpoint.
+# Table 1 action set: (rotate deg, forward m). Not the paper's: the paper gives only its
+# long-term set below. Ours has four turns in place, four turn-and-drive moves and a plain
+# drive, so the robot can both look around and change its viewpoint (docs/design/actions.md).
 TABLE1_ACTIONS = ((0.0, 1.0), (30.0, 0.0), (-30.0, 0.0), (90.0, 0.0), (-90.0, 0.0),
                   (180.0, 0.0), (45.0, 0.5), (-45.0, 0.5), (0.0, 0.5))
 # The paper's long-term action set (§4), tuned to avoid getting stuck.
@@ -136,7 +136,9 @@ class Robot:
             cycle.forward, cycle.collided = info["forward"], info["collided"]
             self.blocked = info["collided"] and info["forward"] < STUCK_M
             t7 = clock()
-            self.pf.predict(info)
+            # the filter gets what the robot knows: the command and its bump sensor, never the
+            # executed motion (info's rotation and forward are the simulator's ground truth)
+            self.pf.predict(self.actions[action], bumped=info["collided"])
             times["B_filter"] += clock() - t7
         return EpisodeResult(cycles, self._reward(cycles[-1].top1, cycles[-1].pose))
 

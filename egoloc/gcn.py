@@ -222,10 +222,21 @@ class GCNClassifier:
 
 
 def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
-    """rr[c] = 1 / (rank(c) + 1), rank 0 = highest score, ties by class index; along the
-    last axis, float64."""
+    """rr[c] = 1 / (rank(c) + 1), rank 0 = highest score, along the last axis, float64.
+    Tied scores share one value, the mean of the reciprocal ranks their positions span: what
+    breaking the tie uniformly at random gives on average, so no class gains from its id and
+    the vector still sums to 1 + 1/2 + ... + 1/K; all-equal scores give every class
+    H_K / K."""
     scores = np.asarray(scores, np.float64)
-    order = np.argsort(-scores, axis=-1, kind="stable")
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.broadcast_to(np.arange(scores.shape[-1]), order.shape), -1)
-    return 1.0 / (rank + 1.0)
+    k = scores.shape[-1]
+    rows = scores.reshape(-1, k)
+    order = np.argsort(-rows, axis=-1, kind="stable")
+    ranked = np.take_along_axis(rows, order, -1)
+    starts = np.ones(ranked.shape, bool)
+    starts[:, 1:] = ranked[:, 1:] != ranked[:, :-1]
+    group = np.cumsum(starts.ravel()) - 1          # tie groups, numbered across rows
+    base = np.tile(1.0 / np.arange(1.0, k + 1.0), len(rows))
+    shared = (np.bincount(group, base) / np.bincount(group))[group].reshape(rows.shape)
+    rr = np.empty_like(shared)
+    np.put_along_axis(rr, order, shared, -1)
+    return rr.reshape(scores.shape)

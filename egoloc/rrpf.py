@@ -16,6 +16,8 @@ import time
 import numpy as np
 from numba import njit
 
+from egoloc.workspace.motion import STOP_GAP_M, MotionNoise, free_run
+
 WEIGHTS = ("score", "square", "exp", "latest")   # resampling weight = f(particle score)
 
 
@@ -74,27 +76,35 @@ def turn(c, s, ca, sa, delta):
     return nc * g, ns * g
 
 
+COLLISIONS = ("stop", "die", "bump")   # what an obstacle on a particle's drive does
+
+
 @njit(cache=True, error_model="numpy")
-def predict_kernel(P, cls, ca, sa, rot_sd, fwd, fwd_sd, rough, z, table, grid, cb):
-    """Motion model (Algorithm 1, steps 5-8) in place: particle i turns by the odometry
-    rotation (cos/sin ``ca``, ``sa``) plus ``rot_sd * z[i]`` rad, drives
-    ``fwd + fwd_sd * z[n + i]`` m along its new heading and, when ``rough`` > 0, is jittered
-    by ``rough * (z[2n + i], z[3n + i])`` m; then its class is refreshed (step 10). Two loops:
-    the first (no table reads) vectorises, the second gathers from the table."""
+def predict_kernel(P, cls, ca, sa, rot_sd, fwd, fwd_sd, z, collision, bumped, table, grid, cb,
+                   clear):
+    """Motion model (Algorithm 1, steps 5-8) in place: particle i turns by the commanded
+    rotation (cos/sin ``ca``, ``sa``) plus ``rot_sd * z[i]`` rad, then drives
+    max(0, ``fwd + fwd_sd * z[n + i]``) m along its new heading by ``motion.free_run``, the
+    robot's own drive, which stops before the first occupied raster cell; then its class is
+    refreshed (step 10). ``collision`` (index into COLLISIONS): 0 the stopped particle lives on
+    where it stopped; 1 it dies (class -1); 2 it lives, but when the robot's bump sensor
+    reported (``bumped`` 0 or 1; -1: no report) every particle whose own drive disagrees with
+    the report dies."""
     x, y, c, s = P[0], P[1], P[2], P[3]
+    x0, y0, inv_res, nx, ny = grid
     n = x.shape[0]
     for i in range(n):
         ci, si = turn(c[i], s[i], ca, sa, rot_sd * z[i])
-        f = fwd + fwd_sd * z[n + i]
-        xi, yi = x[i] + f * ci, y[i] + f * si
-        if rough > 0.0:
-            xi += rough * z[2 * n + i]
-            yi += rough * z[3 * n + i]
+        f = max(0.0, fwd + fwd_sd * z[n + i])
+        done = free_run(x[i], y[i], ci, si, f, clear, nx, ny, x0, y0, inv_res) if f > 0.0 \
+            else 0.0
+        xi, yi = x[i] + done * ci, y[i] + done * si
         x[i], y[i], c[i], s[i] = xi, yi, ci, si
-        cls[i] = raster_cell(xi, yi, grid) * 1024 + heading_bin(ci, si, cb)
-    for i in range(n):
-        k = table[cls[i] >> 10]
-        cls[i] = k + (cls[i] & 1023) if k >= 0 else -1
+        hit = done < f
+        k = table[raster_cell(xi, yi, grid)]
+        dead = (collision == 1 and hit) or (collision == 2 and bumped >= 0
+                                            and hit != (bumped == 1))
+        cls[i] = k + heading_bin(ci, si, cb) if k >= 0 and not dead else -1
 
 
 @njit(cache=True, error_model="numpy")
@@ -186,68 +196,39 @@ def pool_kernel(cls, score, out):
             out[k] = score[i]
 
 
-def _odometry(odometry):
-    """(rotation rad, forward m) from a ``ws.step`` info dict or a pair."""
-    if isinstance(odometry, dict):
-        return float(odometry["rotation"]), float(odometry["forward"])
-    rot, fwd = odometry
-    return float(rot), float(fwd)
-
-
 class RRPF:
     """Reciprocal-rank particle filter over grid place classes.
 
-    ws: Workspace (its conservative free raster ``free_map`` decides occupancy);
+    ws: Workspace; its raster ``free_map`` is the filter's occupancy, the same the robot moves
+    in, and ``motion.free_run`` its drive, so particles stop at the obstacles the robot meets.
     places: GridPlaces with an even number of heading bins whose cells are aligned with that
     raster (cell_m a multiple of raster_res, same origin).
-    motion_noise = (rot_abs rad, rot_rel, fwd_abs m, fwd_rel): per-particle Gaussian sd
-    rot_abs + rot_rel * |rotation| rad on each turn and fwd_abs + fwd_rel * |forward| m on each
-    drive (none on a zero drive); None: the workspace's own actuation noise model.
+    motion_noise: the filter's own MotionNoise for each commanded action; None: the workspace's
+    actuation noise model (the filter assumes what the robot can do).
+    collision: one of COLLISIONS, see ``predict_kernel``.
+    Scores carry through resampling (a copy keeps its parent's fused score), resampling
+    weights are f(score) by ``weight`` (one of WEIGHTS), particles in occupied space get weight
+    0, and if every particle is occupied the filter re-initialises uniformly (``n_reinit``
+    counts it) and fuses the same view into the fresh particles; ``docs/design/rrpf.md``
+    gives the measurements behind these choices.
 
-    Decisions the paper leaves open, with ``ablation``'s top-1 (2 x 1000 synthetic 4-view
-    episodes on ws801, simulated classifier of single-view top-1 0.52; differences under
-    about 1.5 points are noise):
-    - scores carry through resampling (``carry``): a copy keeps its parent's fused score, so
-      class_scores fuses the evidence of every view since reset (RRF along the trajectory):
-      0.75; carry=False (every score restarts at 0 before each fusion): 0.64.
-    - resampling weight = f(score), ``weight`` one of WEIGHTS: 'score' (raw, the default:
-      0.75, the plain reading of "new particles based on the updated scores", and no exp per
-      particle), 'square' (0.74), 'exp' (exp((score - max) / tau): 0.75 at tau 0.25, 0.76 at
-      tau 1), 'latest' (rr of this view only, the Bayesian-like choice: 0.75).
-    - roughening: off by default (0.02 m: 0.73, 0.05 m: 0.72): the per-particle motion noise
-      already separates the copies of one parent. ``roughen`` > 0 adds that many m of
-      isotropic Gaussian position jitter in each predict rather than right after
-      resampling: for the next view it is the same jitter (translations commute with the
-      drive; heading roughening is the rot_abs noise every turn already gets), it needs no
-      extra pass, and a jittered particle in occupied space dies at the next update.
-    - motion noise: the workspace's own model (twice that: 0.74).
-    - particles in occupied space (free raster False, or off the raster) get weight 0 and
-      never survive resampling, so after every update all particles are free; if all are
-      occupied the filter re-initialises uniformly (``n_reinit`` counts it) and fuses the
-      same view into the fresh particles.
-    - class_scores: max-pooled score per class; 0 for a class without particles (scores
-      are >= 0, so the planner's state vector is non-negative).
-
-    Randomness: a pool of float32 standard normals (noise needs no more digits, and it halves
-    the kernels' memory traffic) and one of float64 uniforms, drawn once from ``seed``; every
-    call takes the next slice (a pool that runs out restarts at an offset drawn from the same
-    generator, or from the episode's generator after ``reset(rng)``), so the same seed and
-    calls give identical particles, and an episode started by ``reset(rng)`` replays alike
-    whatever the filter ran before it.
+    Randomness: a pool of float32 standard normals and one of float64 uniforms, drawn once from
+    ``seed``; every call takes the next slice (a pool that runs out restarts at an offset drawn
+    from the same generator, or from the episode's generator after ``reset(rng)``), so the same
+    seed and calls give identical particles, and an episode started by ``reset(rng)`` replays
+    alike whatever the filter ran before it.
     """
 
-    def __init__(self, ws, places, n_particles=10_000, seed=0,
-                 motion_noise=None, roughen=0.0, weight="score", tau=1.0, carry=True,
-                 pool_size=1 << 21):
+    def __init__(self, ws, places, n_particles=10_000, seed=0, motion_noise=None,
+                 collision="stop", weight="score", tau=1.0, carry=True, pool_size=1 << 21):
         if n_particles < 1:
             raise ValueError(f"n_particles must be >= 1, got {n_particles}")
         if weight not in WEIGHTS:
             raise ValueError(f"weight must be one of {WEIGHTS}, got {weight!r}")
-        if motion_noise is None:
-            mn = ws.motion_noise
-            motion_noise = (math.radians(mn.rot_abs_deg), mn.rot_rel, mn.fwd_abs_m, mn.fwd_rel)
-        if min(motion_noise) < 0 or roughen < 0 or tau <= 0:
-            raise ValueError("noise sds must be >= 0 and tau > 0")
+        if collision not in COLLISIONS:
+            raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
+        if not tau > 0:
+            raise ValueError(f"tau must be > 0, got {tau}")
         per = places.cell_m / ws.raster_res
         if abs(per - round(per)) > 1e-9 or not np.allclose(places.origin, ws.raster_origin):
             raise ValueError("place cells must be aligned with the workspace's free raster")
@@ -255,8 +236,8 @@ class RRPF:
             raise ValueError(f"needs an even number of bins <= 1024, got {places.n_bins}")
         self.ws, self.places, self.n = ws, places, int(n_particles)
         self.n_classes = places.n_classes
-        self.motion_noise = tuple(float(v) for v in motion_noise)
-        self.roughen, self.weight, self.tau, self.carry = float(roughen), weight, tau, carry
+        self.motion_noise = ws.motion_noise if motion_noise is None else motion_noise
+        self.collision, self.weight, self.tau, self.carry = collision, weight, tau, carry
         iy, ix = np.indices(ws.free_map.shape)
         cells = places.cell_table[iy // int(round(per)), ix // int(round(per))]
         table = np.where(ws.free_map, cells * places.n_bins, -1).astype(np.int32)
@@ -265,10 +246,9 @@ class RRPF:
         if (table.size + 1) * 1024 >= 2 ** 31:
             raise ValueError("free raster too large for int32 packed cells")
         a = np.arange(1, places.n_bins // 2) * places.bin_rad
-        grid = (float(ws.raster_origin[0]), float(ws.raster_origin[1]), 1.0 / ws.raster_res,
-                table.shape[1], table.shape[0])
-        # (table + sentinel, grid, cb): the map arguments of every kernel
-        self.geometry = (np.append(table.ravel(), np.int32(-1)), grid, tuple(np.cos(a)))
+        # (table + sentinel, grid, cb, clearance): the map arguments of the kernels
+        self.geometry = (np.append(table.ravel(), np.int32(-1)), ws.raster_grid,
+                         tuple(np.cos(a)), ws.clearance)
         self._free_iy, self._free_ix = np.nonzero(ws.free_map)
         self.rng = np.random.default_rng(seed)
         self._pools = {"normal": self.rng.standard_normal(max(pool_size, 8 * self.n),
@@ -280,6 +260,7 @@ class RRPF:
         self._cls, self._cls_q = np.empty(self.n, np.int32), np.empty(self.n, np.int32)
         self._pooled = np.empty(self.n_classes)
         self._pooled_fresh = False             # _pooled holds class_scores of the particles
+        self._tie_u = 0.5                      # uniform that breaks top-1 ties, per update
         self.n_reinit = 0
         self.reset()
 
@@ -290,11 +271,6 @@ class RRPF:
             off = int(self._restart_rng.integers(0, pool.shape[0] - size + 1))
         self._offsets[kind] = off + size
         return pool[off:off + size]
-
-    def _motion_sd(self, rot, fwd):
-        """(turn sd rad, drive sd m) for the executed (rotation rad, forward m)."""
-        ra, rr_, fa, fr = self.motion_noise
-        return ra + rr_ * abs(rot), (fa + fr * abs(fwd)) if fwd != 0.0 else 0.0
 
     def reset(self, rng=None):
         """Particles uniform over the free raster (a free cell uniformly, then a uniform
@@ -314,16 +290,23 @@ class RRPF:
         self._P[0] = x0 + (self._free_ix[k] + u[1]) * res
         self._P[1] = y0 + (self._free_iy[k] + u[2]) * res
         self._P[2], self._P[3], self._P[4] = np.cos(a), np.sin(a), 0.0
-        classify_kernel(self._P, self._cls, *self.geometry)
+        classify_kernel(self._P, self._cls, *self.geometry[:3])
         self._pooled_fresh = False
+        self._tie_u = 0.5
 
-    def predict(self, odometry):
-        """Move the particles by the executed motion: ``ws.step``'s info dict or a pair
-        (rotation rad counter-clockwise, forward m along the new heading)."""
-        rot, fwd = _odometry(odometry)
-        rot_sd, fwd_sd = self._motion_sd(rot, fwd)
-        predict_kernel(self._P, self._cls, math.cos(rot), math.sin(rot), rot_sd, fwd, fwd_sd,
-                       self.roughen, self._draw("normal", (4 if self.roughen else 2) * self.n),
+    def predict(self, action, bumped=None):
+        """Move the particles by the commanded ``action`` (r deg counter-clockwise, then f m
+        forward), the same pair the robot's ``ws.step`` executes, with the filter's own motion
+        noise; never by the executed motion, which the robot cannot measure. ``bumped``: the
+        robot's bump report for this drive (True / False), used when collision is 'bump'."""
+        r_deg, f_m = float(action[0]), float(action[1])
+        if not (math.isfinite(r_deg) and math.isfinite(f_m) and f_m >= 0):
+            raise ValueError(f"action must be finite (r deg, f m >= 0), got {action}")
+        rot_sd, fwd_sd = self.motion_noise.sd(r_deg, f_m)
+        rot = math.radians(r_deg)
+        predict_kernel(self._P, self._cls, math.cos(rot), math.sin(rot), math.radians(rot_sd),
+                       f_m, fwd_sd, self._draw("normal", 2 * self.n),
+                       COLLISIONS.index(self.collision), -1 if bumped is None else int(bumped),
                        *self.geometry)
         self._pooled_fresh = False
 
@@ -336,6 +319,7 @@ class RRPF:
             self.n_reinit += 1
             self.reset()
             self._update_once(rr)
+        self._tie_u = float(self._draw("uniform", 1)[0])
 
     def _update_once(self, rr):
         """One fusion + resampling; returns the total weight (0: nothing done)."""
@@ -356,8 +340,14 @@ class RRPF:
         return self._pooled.copy()
 
     def top1(self):
-        """The class of highest pooled score (lowest id on ties)."""
-        return int(np.argmax(self.class_scores()))
+        """The class of highest pooled score; ties go to the class holding the most particles,
+        and any tie left to one drawn uniformly at this update (never by class id)."""
+        pooled = self.class_scores()
+        best = np.flatnonzero(pooled == pooled.max())
+        if len(best) > 1:
+            mass = np.bincount(self._cls[self._cls >= 0], minlength=self.n_classes)[best]
+            best = best[mass == mass.max()]
+        return int(best[min(int(self._tie_u * len(best)), len(best) - 1)])
 
     def poses(self):
         """(n, 3) particle poses (x, y, theta in [0, 2 pi)), for drawing."""
@@ -367,6 +357,53 @@ class RRPF:
     def state(self):
         """Copies of the particle arrays: x, y, c, s, score (float64) and cls (int32)."""
         return dict(zip(("x", "y", "c", "s", "score"), self._P.copy()), cls=self._cls.copy())
+
+
+def free_run_numpy(x, y, c, s, distance, clear, grid):
+    """``motion.free_run`` for arrays of drives, vectorised: every drive takes a clearance jump
+    or one cell boundary per round, until all have stopped."""
+    x0, y0, inv_res, nx, ny = grid
+    res = 1.0 / inv_res
+    ix = np.floor((x - x0) * inv_res).astype(np.int64)
+    iy = np.floor((y - y0) * inv_res).astype(np.int64)
+    inside = (ix >= 0) & (iy >= 0) & (ix < nx) & (iy < ny)
+    ok = inside & (distance > 0)
+    ok[ok] = clear[iy[ok] * nx + ix[ok]] >= 0
+    done = np.where(ok, np.nan, 0.0)
+    t = np.zeros(len(x))
+    sx, sy = np.where(c > 0, 1, -1), np.where(s > 0, 1, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        while ok.any():
+            a = np.flatnonzero(ok)
+            k = clear[iy[a] * nx + ix[a]]
+            j = a[k > 0]                              # clear around: jump
+            t[j] = np.minimum(distance[j], t[j] + k[k > 0] * res * (1.0 - 1e-9))
+            end = t[j] >= distance[j]
+            done[j[end]], ok[j[end]] = distance[j[end]], False
+            j = j[~end]
+            ix[j] = np.floor((x[j] + t[j] * c[j] - x0) * inv_res)
+            iy[j] = np.floor((y[j] + t[j] * s[j] - y0) * inv_res)
+            b = a[k == 0]                             # next to an occupied cell: one boundary
+            tx = np.where(c[b] != 0, (x0 + (ix[b] + (sx[b] > 0)) * res - x[b]) / c[b], np.inf)
+            ty = np.where(s[b] != 0, (y0 + (iy[b] + (sy[b] > 0)) * res - y[b]) / s[b], np.inf)
+            t_next = np.minimum(tx, ty)
+            end = t_next > distance[b]
+            done[b[end]], ok[b[end]] = distance[b[end]], False
+            b, tx, ty, t_next = b[~end], tx[~end], ty[~end], t_next[~end]
+            jx = np.where(tx <= ty, ix[b] + sx[b], ix[b])
+            jy = np.where(ty <= tx, iy[b] + sy[b], iy[b])
+            inside = (jx >= 0) & (jy >= 0) & (jx < nx) & (jy < ny)
+            blocked = ~inside
+            blocked[inside] = clear[jy[inside] * nx + jx[inside]] < 0
+            corner = (tx == ty) & ~blocked
+            blocked[corner] = ((clear[iy[b[corner]] * nx + jx[corner]] < 0)
+                               | (clear[jy[corner] * nx + ix[b[corner]]] < 0))
+            stop = b[blocked]
+            done[stop], ok[stop] = np.maximum(0.0, t_next[blocked] - STOP_GAP_M), False
+            go = ~blocked
+            ix[b[go]], iy[b[go]] = jx[go], jy[go]
+            t[b[go]] = np.maximum(t[b[go]], t_next[go])
+    return done
 
 
 class NumpyRRPF(RRPF):
@@ -388,21 +425,24 @@ class NumpyRRPF(RRPF):
                        self.places.n_bins - 1)
         return np.where(k >= 0, k + b, -1).astype(np.int32)
 
-    def predict(self, odometry):
-        rot, fwd = _odometry(odometry)
-        rot_sd, fwd_sd = self._motion_sd(rot, fwd)
-        z = self._draw("normal", (4 if self.roughen else 2) * self.n).reshape(-1, self.n)
-        z = z.astype(np.float64)
-        self._theta = self._theta + rot + rot_sd * z[0]
+    def predict(self, action, bumped=None):
+        r_deg, f_m = float(action[0]), float(action[1])
+        rot_sd, fwd_sd = self.motion_noise.sd(r_deg, f_m)
+        z = self._draw("normal", 2 * self.n).reshape(2, self.n).astype(np.float64)
+        self._theta = self._theta + math.radians(r_deg) + math.radians(rot_sd) * z[0]
         c, s = np.cos(self._theta), np.sin(self._theta)
-        f = fwd + fwd_sd * z[1]
-        self._P[0] += f * c
-        self._P[1] += f * s
-        if self.roughen:
-            self._P[0] += self.roughen * z[2]
-            self._P[1] += self.roughen * z[3]
+        f = np.maximum(0.0, f_m + fwd_sd * z[1])
+        done = free_run_numpy(self._P[0], self._P[1], c, s, f, self.geometry[3],
+                              self.geometry[1])
+        self._P[0] += done * c
+        self._P[1] += done * s
         self._P[2], self._P[3] = c, s
         self._cls = self._lookup(self._P[0], self._P[1], self._theta)
+        hit = done < f
+        if self.collision == "die":
+            self._cls[hit] = -1
+        elif self.collision == "bump" and bumped is not None:
+            self._cls[hit != bool(bumped)] = -1
 
     def _update_once(self, rr):
         n, cls = self.n, self._cls
@@ -480,8 +520,8 @@ def class_neighbours(places):
 
 def synthetic_episodes(ws, places, n_episodes, seed, length=4):
     """Random start, ``length`` views, random ACTIONS between them executed by ``ws.step``
-    with actuation noise; rr from ``simulated_rr``. Returns a list of (odometries, rrs,
-    true final class)."""
+    with actuation noise; rr from ``simulated_rr``. Returns a list of (moves, rrs, true final
+    class), a move being (commanded action, the robot's bump report)."""
     rng = np.random.default_rng(seed)
     neighbours = class_neighbours(places)
     episodes = []
@@ -494,23 +534,24 @@ def synthetic_episodes(ws, places, n_episodes, seed, length=4):
                 break
             rrs.append(simulated_rr(truth, neighbours, rng))
             if t < length - 1:
-                pose, info = ws.step(pose, ACTIONS[rng.integers(len(ACTIONS))], rng)
-                odos.append(info)
+                action = ACTIONS[rng.integers(len(ACTIONS))]
+                pose, info = ws.step(pose, action, rng)
+                odos.append((action, info["collided"]))
         if truth >= 0 and len(rrs) == length:
             episodes.append((odos, rrs, truth))
     return episodes
 
 
 ABLATION_VARIANTS = {
-    "default (score, carry, no roughening)": {},
+    "default (score, carry, stop at obstacles)": {},
     "weight=square": {"weight": "square"},
     "weight=exp tau=0.25": {"weight": "exp", "tau": 0.25},
     "weight=exp tau=1": {"weight": "exp", "tau": 1.0},
     "weight=latest": {"weight": "latest"},
     "scores reset each view": {"carry": False},
-    "roughen 0.02 m": {"roughen": 0.02},
-    "roughen 0.05 m": {"roughen": 0.05},
-    "motion noise x2": {"motion_noise": (math.radians(2.0), 0.06, 0.02, 0.1)},
+    "collision=die": {"collision": "die"},
+    "collision=bump": {"collision": "bump"},
+    "motion noise x2": {"motion_noise": MotionNoise(2.0, 0.06, 0.02, 0.1)},
 }
 
 
@@ -531,7 +572,7 @@ def ablation(ws_name="ws801", n_episodes=200, seed=0, n_particles=10_000, varian
             pf.reset()
             for t, rr in enumerate(rrs):
                 if t:
-                    pf.predict(odos[t - 1])
+                    pf.predict(*odos[t - 1])
                 pf.update(rr)
             hits += pf.top1() == truth
         out[name] = hits / len(episodes)
@@ -554,7 +595,7 @@ def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
     for name, peer, calls in (("numba", RRPF, n_calls), ("numpy", NumpyRRPF, n_calls // 10)):
         t0 = time.perf_counter()
         pf = peer(ws, places, n_particles=n_particles, seed=seed)
-        pf.predict(episodes[0][0][0])
+        pf.predict(*episodes[0][0][0])
         pf.update(episodes[0][1][1])
         pf.class_scores()
         out[f"{name}_first_cycle_s"] = time.perf_counter() - t0
@@ -565,7 +606,7 @@ def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
                 pf.reset()
                 pf.update(rrs[0])
             t0, c0 = time.perf_counter(), time.thread_time()
-            pf.predict(odos[t - 1])
+            pf.predict(*odos[t - 1])
             pf.update(rrs[t])
             pf.class_scores()
             times[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0

@@ -87,15 +87,43 @@ def test_empty_map_scores_uniform(clf):
     assert clf.scores(empty).tolist() == [0.0] * 5
     s = clf.scores_batch([random_map(rng, 4), empty])
     assert s[1].tolist() == [0.0] * 5 and np.abs(s[0]).max() > 0
-    assert reciprocal_ranks(clf.scores(empty)).tolist() == [1, 1 / 2, 1 / 3, 1 / 4, 1 / 5]
+    h5 = 1 + 1 / 2 + 1 / 3 + 1 / 4 + 1 / 5
+    np.testing.assert_allclose(reciprocal_ranks(clf.scores(empty)), [h5 / 5] * 5, rtol=1e-15)
+
+
+def plain_reciprocal_ranks(scores):
+    """Written plainly: a class's rank is the number of strictly higher scores; a tie of m
+    classes at rank r shares the mean of 1/(r+1) .. 1/(r+m)."""
+    out = []
+    for v in scores:
+        r = sum(w > v for w in scores)
+        m = sum(w == v for w in scores)
+        out.append(sum(1 / (r + j + 1) for j in range(m)) / m)
+    return out
 
 
 def test_reciprocal_ranks():
     rr = reciprocal_ranks(np.array([0.1, 0.5, 0.5, -1.0]))
     assert rr.dtype == np.float64
-    assert rr.tolist() == [1 / 3, 1.0, 1 / 2, 1 / 4]      # the tie goes to class 1 first
+    np.testing.assert_allclose(rr, [1 / 3, 0.75, 0.75, 1 / 4], rtol=1e-15)   # a shared tie
     both = reciprocal_ranks(np.array([[0.1, 0.5, 0.5, -1.0], [4.0, 3.0, 2.0, 1.0]]))
-    assert both.tolist() == [[1 / 3, 1.0, 1 / 2, 1 / 4], [1.0, 1 / 2, 1 / 3, 1 / 4]]
+    np.testing.assert_allclose(both, [[1 / 3, 0.75, 0.75, 1 / 4], [1.0, 1 / 2, 1 / 3, 1 / 4]],
+                               rtol=1e-15)
+    rng = np.random.default_rng(0)
+    for _ in range(50):                          # many ties, against the plain reference
+        s = rng.integers(0, 4, size=(3, 11)).astype(float)
+        rr = reciprocal_ranks(s)
+        for row, ref in zip(rr, s):
+            np.testing.assert_allclose(row, plain_reciprocal_ranks(list(ref)), rtol=1e-12)
+        np.testing.assert_allclose(rr.sum(-1), sum(1 / j for j in range(1, 12)), rtol=1e-12)
+
+
+def test_reciprocal_ranks_ignore_class_ids():
+    """Relabelling the classes permutes the ranks alike, ties included."""
+    rng = np.random.default_rng(1)
+    s = rng.integers(0, 3, 40).astype(float)
+    perm = rng.permutation(40)
+    np.testing.assert_array_equal(reciprocal_ranks(s[perm]), reciprocal_ranks(s)[perm])
 
 
 def test_checkpoint_round_trip(clf, tmp_path):

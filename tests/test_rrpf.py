@@ -8,6 +8,7 @@ import pytest
 from egoloc import rrpf
 from egoloc.gcn import reciprocal_ranks
 from egoloc.places import GridPlaces
+from egoloc.workspace.motion import free_run
 
 
 @pytest.fixture(scope="module")
@@ -29,19 +30,26 @@ def plain_class(ws, places, x, y, theta):
     return int(places.cell_table[cy, cx]) * places.n_bins + b
 
 
-def plain_cycle(ws, places, parts, rot, fwd, rot_sd, fwd_sd, rough, z, rr, weight, tau, carry,
-                u0):
-    """Algorithm 1, one cycle, transcribed plainly: parts is a list of [x, y, theta, score].
-    Returns (moved parts, their classes, resampled parts, their classes)."""
+def plain_cycle(ws, places, parts, rot, fwd, rot_sd, fwd_sd, collision, bumped, z, rr, weight,
+                tau, carry, u0):
+    """Algorithm 1, one cycle, transcribed plainly: parts is a list of [x, y, theta, score];
+    each particle drives as the robot does (``free_run``). Returns (moved parts, their
+    classes, resampled parts, their classes)."""
     n = len(parts)
     moved, classes = [], []
+    x0, y0, inv_res, nx, ny = ws.raster_grid
     for i, (x, y, th, sc) in enumerate(parts):
         th = th + rot + rot_sd * z[i]
-        f = fwd + fwd_sd * z[n + i]
-        x = x + f * math.cos(th) + rough * z[2 * n + i]
-        y = y + f * math.sin(th) + rough * z[3 * n + i]
+        f = max(0.0, fwd + fwd_sd * z[n + i])
+        done = free_run(x, y, math.cos(th), math.sin(th), f, ws.clearance, nx, ny, x0, y0,
+                        inv_res)
+        x, y = x + done * math.cos(th), y + done * math.sin(th)
         moved.append([x, y, th, sc])
-        classes.append(plain_class(ws, places, x, y, th))
+        k = plain_class(ws, places, x, y, th)
+        hit = done < f
+        if (collision == "die" and hit) or (collision == "bump" and hit != bumped):
+            k = -1
+        classes.append(k)
     for p, k in zip(moved, classes):
         inc = rr[k] if k >= 0 else 0.0
         p[3] = p[3] + inc if carry else inc
@@ -58,33 +66,35 @@ def plain_cycle(ws, places, parts, rot, fwd, rot_sd, fwd_sd, rough, z, rr, weigh
     return moved, classes, [list(moved[i]) for i in picks], [classes[i] for i in picks]
 
 
-@pytest.mark.parametrize("weight, carry, rot", [(1, True, math.pi / 2), (0, False, -0.4),
-                                                (2, True, math.pi / 6), (3, True, 2.0)])
-def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot):
+@pytest.mark.parametrize("weight, carry, rot, collision", [
+    (1, True, math.pi / 2, "stop"), (0, False, -0.4, "die"), (2, True, math.pi / 6, "bump"),
+    (3, True, 2.0, "stop")])
+def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot, collision):
     pf = rrpf.RRPF(ws801, places, n_particles=400, seed=1)
     rng = np.random.default_rng(2)
     st = pf.state()
     score = rng.uniform(0, 2, pf.n)
     theta = np.arctan2(st["s"], st["c"])
     parts = [list(p) for p in zip(st["x"], st["y"], theta, score)]
-    fwd, rot_sd, fwd_sd, rough = 0.8, 0.035 + 0.05 * abs(rot), 0.02 + 0.1 * 0.8, 0.05
-    z, u0 = rng.standard_normal(4 * pf.n, dtype=np.float32), 0.37
+    fwd, rot_sd, fwd_sd = 1.5, 0.035 + 0.05 * abs(rot), 0.02 + 0.1 * 1.5
+    z, u0 = rng.standard_normal(2 * pf.n, dtype=np.float32), 0.37
     rr = reciprocal_ranks(rng.standard_normal(pf.n_classes))
     moved, classes, picked, picked_cls = plain_cycle(
-        ws801, places, parts, rot, fwd, rot_sd, fwd_sd, rough, z.tolist(), rr.tolist(), weight,
-        0.25, carry, u0)
+        ws801, places, parts, rot, fwd, rot_sd, fwd_sd, collision, True, z.tolist(),
+        rr.tolist(), weight, 0.25, carry, u0)
 
     P = np.vstack([st["x"], st["y"], st["c"], st["s"], score])
     cls = np.empty(pf.n, np.int32)
-    rrpf.predict_kernel(P, cls, math.cos(rot), math.sin(rot), rot_sd, fwd, fwd_sd, rough, z,
-                        *pf.geometry)
+    rrpf.predict_kernel(P, cls, math.cos(rot), math.sin(rot), rot_sd, fwd, fwd_sd, z,
+                        rrpf.COLLISIONS.index(collision), 1, *pf.geometry)
     m = np.array(moved)
     np.testing.assert_allclose(P[0], m[:, 0], atol=1e-9)
     np.testing.assert_allclose(P[1], m[:, 1], atol=1e-9)
     np.testing.assert_allclose(P[2], np.cos(m[:, 2]), atol=1e-9)
     np.testing.assert_allclose(P[3], np.sin(m[:, 2]), atol=1e-9)
     np.testing.assert_array_equal(cls, classes)
-    assert 0 < (cls < 0).sum() < pf.n        # some particles did land in occupied space
+    dead = (cls < 0).sum()
+    assert (dead == 0) if collision == "stop" else (0 < dead < pf.n), dead
 
     Q, cls_out, pooled = np.empty_like(P), np.empty_like(cls), np.empty(pf.n_classes)
     total = rrpf.update_kernel(P, Q, cls, cls_out, rr, weight, 0.25, carry, u0, pooled)
@@ -119,7 +129,7 @@ def test_heading_bin_equals_classify(ws801, places):
     P = np.vstack([poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]),
                    np.zeros(len(poses))])
     cls = np.empty(len(poses), np.int32)
-    rrpf.classify_kernel(P, cls, *pf.geometry)
+    rrpf.classify_kernel(P, cls, *pf.geometry[:3])
     ref = places.classify(poses)
     free = ref >= 0
     (x0, y0), res = ws801.raster_origin, ws801.raster_res
@@ -138,8 +148,9 @@ def run_episode(ws, places, pf, rng):
     free = []
     for t in range(4):
         if t:
-            pose, info = ws.step(pose, rrpf.ACTIONS[rng.integers(len(rrpf.ACTIONS))], rng)
-            pf.predict(info)
+            action = rrpf.ACTIONS[rng.integers(len(rrpf.ACTIONS))]
+            pose, info = ws.step(pose, action, rng)
+            pf.predict(action, info["collided"])
         truth = int(places.classify(pose)[0])
         scores = rng.standard_normal(places.n_classes)
         scores[truth] += 10.0
@@ -166,8 +177,8 @@ def test_particles_end_in_free_space(episodes):
 
 
 def test_all_occupied_reinitialises(ws801, places):
-    pf = rrpf.RRPF(ws801, places, n_particles=2000, seed=0)
-    pf.predict((0.0, 100.0))                  # drives every particle off the map
+    pf = rrpf.RRPF(ws801, places, n_particles=2000, seed=0, collision="die")
+    pf.predict((0.0, 100.0))                  # every particle's drive meets a wall
     assert (pf.state()["cls"] == -1).all()
     pf.update(np.full(places.n_classes, 0.5))
     st = pf.state()
@@ -183,7 +194,7 @@ def test_same_seed_same_particles(ws801, places):
     for seed in (5, 5, 6):
         pf = rrpf.RRPF(ws801, places, n_particles=3000, seed=seed)
         for rr in rrs:
-            pf.predict((0.5, 0.5))
+            pf.predict((30.0, 0.5))
             pf.update(rr)
         states.append(pf.state())
     for key in states[0]:
@@ -199,7 +210,7 @@ def test_episode_replays_alike_when_a_pool_runs_out(ws801, places):
     def episode(pf, seed):
         pf.reset(np.random.default_rng(seed))
         for rr in rrs:
-            pf.predict((0.3, 0.5))
+            pf.predict((20.0, 0.5))
             pf.update(rr)
         return pf.state()
 
@@ -216,7 +227,7 @@ def test_class_scores_is_max_pool(ws801, places):
     pf = rrpf.RRPF(ws801, places, n_particles=5000, seed=2)
     rng = np.random.default_rng(3)
     for _ in range(3):
-        pf.predict((rng.uniform(-3, 3), 0.5))
+        pf.predict((rng.uniform(-170, 170), 0.5))
         pf.update(reciprocal_ranks(rng.standard_normal(places.n_classes)))
     st = pf.state()
     ref = np.zeros(places.n_classes)
@@ -228,15 +239,16 @@ def test_class_scores_is_max_pool(ws801, places):
     assert pf.top1() == int(np.argmax(ref))
 
 
-def test_numpy_peer_matches_kernels(ws801, places):
+@pytest.mark.parametrize("collision", rrpf.COLLISIONS)
+def test_numpy_peer_matches_kernels(ws801, places, collision):
     rng = np.random.default_rng(8)
-    filters = [cls(ws801, places, n_particles=3000, seed=9, weight="exp")
+    filters = [cls(ws801, places, n_particles=3000, seed=9, weight="exp", collision=collision)
                for cls in (rrpf.RRPF, rrpf.NumpyRRPF)]
     for _ in range(4):
-        odo, rr = (rng.uniform(-3, 3), 0.6), reciprocal_ranks(rng.standard_normal(
-            places.n_classes))
+        action = (rng.uniform(-170, 170), 1.2)
+        rr = reciprocal_ranks(rng.standard_normal(places.n_classes))
         for pf in filters:
-            pf.predict(odo)
+            pf.predict(action, bumped=True)
             pf.update(rr)
     a, b = (pf.state() for pf in filters)
     np.testing.assert_array_equal(a["cls"], b["cls"])

@@ -136,12 +136,14 @@ def test_step_reports_executed_motion(ws801):
     new, info = ws801.step(pose, (90.0, 0.0))
     assert info == {"rotation": pytest.approx(np.pi / 2), "forward": 0.0, "collided": False}
     assert new[2] == pytest.approx((pose[2] + np.pi / 2) % (2 * np.pi))
-    # driving into the exterior wall stops short of it
+    # driving into the exterior wall (0.2 m thick) stops at the edge of the first occupied
+    # raster cell: y = 0.35, where a 5 cm cell first fits the 0.1 m disc everywhere inside
     x = next(x for x in np.arange(0.5, 17.5, 0.1)
-             if ws801.is_free(np.full(80, x), np.linspace(0.31, 1.1, 80)).all())
+             if ws801.is_free(np.full(80, x), np.linspace(0.351, 1.1, 80)).all())
+    assert not ws801.is_free(x, 0.349)
     new, info = ws801.step(np.array([x, 1.0, -np.pi / 2]), (0.0, 5.0))
-    assert info["collided"] and new[1] == pytest.approx(0.3, abs=0.011)
-    assert info["forward"] == pytest.approx(0.7, abs=0.011)
+    assert info["collided"] and new[1] == pytest.approx(0.35, abs=2e-6)
+    assert info["forward"] == pytest.approx(0.65, abs=2e-6)
 
 
 def test_sample_free_poses_are_free_and_seeded(ws801):

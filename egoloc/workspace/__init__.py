@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from egoloc.workspace.layout import CEILING_Z, FLOOR, CEIL, build_apartment
-from egoloc.workspace.motion import (FLAT_M, ROBOT_HEIGHT, ROBOT_RADIUS, STEP_M, MotionNoise, drive,
-                                     free_raster, point_free, points_free, wrap_angle)
+from egoloc.workspace.motion import (FLAT_M, ROBOT_HEIGHT, ROBOT_RADIUS, MotionNoise,
+                                     clearance_table, free_raster, free_run, wrap_angle)
 from egoloc.workspace.noise import SegmentationNoise
 from egoloc.workspace.render import Camera, render_view, render_views, shade
 
@@ -24,15 +24,23 @@ PRESETS = {
     "ws808": (4, 12, 808),
 }
 RASTER_M = 0.05   # m, resolution of the free-space raster
-# Bump when the apartments, the renderer or the noise model change what a pose looks like:
-# datasets carry it in their file name, so stale ones are never reused.
-SIM_VERSION = 2
+# Bump when the apartments, the renderer, the noise model or the free space change what a pose
+# looks like or where the robot can be: datasets carry it in their file name, so stale ones are
+# never reused. 3: free space is the raster the filter uses (was: exact disc test).
+SIM_VERSION = 3
 
 
 class Workspace:
     """A closed box world with a camera and a disc robot.
 
     boxes: (n, 7) float64 rows (x0, y0, z0, x1, y1, z1, label), metres.
+
+    Free space contract: ``free_map`` (ny, nx) bool, cells of ``raster_res`` m from
+    ``raster_origin``, is the one occupancy of this world. A pose is free exactly when its
+    raster cell is free; ``is_free``, ``sample_free_poses`` and ``step`` all use it, and so does
+    the particle filter, so every pose the robot can hold is one the filter can hold. A raster
+    cell is free only when the robot's disc fits everywhere inside it (``motion.free_raster``),
+    so a free pose never overlaps an obstacle.
     """
 
     def __init__(self, boxes, name="custom", rooms=(), camera=Camera(),
@@ -57,18 +65,28 @@ class Workspace:
         self.free_map = free_raster(x0, y0, int(np.ceil((x1 - x0) / RASTER_M)),
                                     int(np.ceil((y1 - y0) / RASTER_M)), RASTER_M,
                                     self.floors, self.obstacles, ROBOT_RADIUS)
+        self.clearance = clearance_table(self.free_map)   # flat, for ``motion.free_run``
         self._occ_z = (0.0, CEILING_Z)
 
     def __repr__(self):
         return f"Workspace({self.name!r}, {len(self.boxes)} boxes, extent={self.extent})"
 
+    @property
+    def raster_grid(self):
+        """(x0 m, y0 m, 1 / raster_res 1/m, nx, ny): the raster as the kernels take it."""
+        ny, nx = self.free_map.shape
+        return (float(self.raster_origin[0]), float(self.raster_origin[1]),
+                1.0 / self.raster_res, nx, ny)
+
     def is_free(self, x, y):
-        """Robot centre free (exact test against the boxes); scalar or array input."""
-        if np.ndim(x) == 0:
-            return bool(point_free(float(x), float(y), self.floors, self.obstacles, ROBOT_RADIUS))
-        xs = np.ascontiguousarray(x, dtype=np.float64).ravel()
-        ys = np.ascontiguousarray(y, dtype=np.float64).ravel()
-        return points_free(xs, ys, self.floors, self.obstacles, ROBOT_RADIUS).reshape(np.shape(x))
+        """Robot centre on a free raster cell (the shared occupancy); scalar or array input."""
+        x0, y0, inv_res, nx, ny = self.raster_grid
+        ix = np.floor((np.asarray(x, np.float64) - x0) * inv_res)
+        iy = np.floor((np.asarray(y, np.float64) - y0) * inv_res)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        free = inside & self.free_map[np.where(inside, iy, 0).astype(np.int64),
+                                      np.where(inside, ix, 0).astype(np.int64)]
+        return bool(free) if np.ndim(free) == 0 else free
 
     def sample_free_poses(self, n, rng, batch=1024):
         """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi).
@@ -116,22 +134,26 @@ class Workspace:
 
     def step(self, pose, action, rng=None):
         """Execute action (r deg, f m) from pose (x, y, theta) with actuation noise from ``rng``
-        (none when rng is None). Returns (new_pose, info) where info holds the executed
-        'rotation' (rad) and 'forward' (m) for the particle filter, and 'collided'."""
+        (none when rng is None); the drive stops before the first occupied raster cell
+        (``motion.free_run``). Returns (new_pose, info): info holds the executed 'rotation'
+        (rad) and 'forward' (m), the simulator's ground truth, which the filter never sees, and
+        'collided' (the drive was cut short: what a bump sensor reports)."""
         r_deg, f_m = float(action[0]), float(action[1])
         if f_m < 0:
             raise ValueError(f"forward distance must be >= 0 m, got {f_m}")
-        mn = self.motion_noise
         if rng is not None:
-            r_deg += rng.normal(0.0, mn.rot_abs_deg + mn.rot_rel * abs(r_deg))
+            rot_sd, fwd_sd = self.motion_noise.sd(r_deg, f_m)
+            r_deg += rng.normal(0.0, rot_sd)
             if f_m > 0:
-                f_m = max(0.0, f_m + rng.normal(0.0, mn.fwd_abs_m + mn.fwd_rel * f_m))
+                f_m = max(0.0, f_m + rng.normal(0.0, fwd_sd))
         theta = float(wrap_angle(pose[2] + np.radians(r_deg)))
-        x, y, done = drive(float(pose[0]), float(pose[1]), theta, f_m, self.floors,
-                           self.obstacles, ROBOT_RADIUS, STEP_M)
+        c, s = np.cos(theta), np.sin(theta)
+        x0, y0, inv_res, nx, ny = self.raster_grid
+        done = free_run(float(pose[0]), float(pose[1]), c, s, f_m, self.clearance, nx, ny,
+                        x0, y0, inv_res)
         info = {"rotation": float(np.radians(r_deg)), "forward": float(done),
-                "collided": bool(done < f_m - 1e-9)}
-        return np.array([x, y, theta]), info
+                "collided": bool(done < f_m)}
+        return np.array([pose[0] + c * done, pose[1] + s * done, theta]), info
 
 
 def generate(seed, nx=8, ny=6, cell_m=2.0, name=None):

@@ -1,10 +1,15 @@
-"""Free space, actions and odometry.
+"""Free space, actions and the drive.
 
-A robot position is free when it lies on the floor and its disc (radius 0.1 m) touches no
-obstacle, i.e. no box other than the floor that starts below ``ROBOT_HEIGHT`` and rises
-above ``FLAT_M`` (rugs are driven over). An action is
-(rotate r degrees counter-clockwise, then drive forward f metres); the drive stops at the last
-free position along the path, so the robot never ends inside an obstacle.
+Geometry: a position is clear when it lies on the floor and the robot's disc (radius 0.1 m)
+touches no obstacle, i.e. no box other than the floor that starts below ``ROBOT_HEIGHT`` and
+rises above ``FLAT_M`` (rugs are driven over). ``free_raster`` turns that into the one
+occupancy the robot and its particle filter share: a 5 cm cell is free only if every position
+inside it is clear. A position is free when its raster cell is free.
+
+An action is (rotate r degrees counter-clockwise, then drive forward f metres). ``free_run``
+walks the drive's straight path cell by cell (exactly: every raster cell the segment touches is
+visited) and stops just before the first occupied cell, so no point of a path ever lies on an
+occupied cell. The robot's ``Workspace.step`` and every particle of the filter move by it.
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ from numba import njit
 ROBOT_RADIUS = 0.1   # m
 ROBOT_HEIGHT = 1.5   # m; boxes starting above this height do not block the robot
 FLAT_M = 0.05        # m; boxes no taller than this (rugs) do not block the robot
-STEP_M = 0.01        # m, resolution of the collision walk
+STOP_GAP_M = 1e-6    # m: a blocked drive stops this short of the occupied cell's edge
 
 
 @njit(cache=True)
@@ -40,15 +45,6 @@ def point_free(x, y, floors, obstacles, radius):
 
 
 @njit(cache=True)
-def points_free(xs, ys, floors, obstacles, radius):
-    """Vectorised ``point_free`` over arrays of positions."""
-    out = np.empty(xs.shape[0], np.bool_)
-    for i in range(xs.shape[0]):
-        out[i] = point_free(xs[i], ys[i], floors, obstacles, radius)
-    return out
-
-
-@njit(cache=True)
 def free_raster(x0, y0, nx, ny, res, floors, obstacles, radius):
     """Conservative free-space raster (ny, nx): a cell is free only if every position inside
     it is free, i.e. its centre is free with the radius grown by half the cell diagonal."""
@@ -61,19 +57,52 @@ def free_raster(x0, y0, nx, ny, res, floors, obstacles, radius):
     return out
 
 
-@njit(cache=True)
-def drive(x, y, theta, distance, floors, obstacles, radius, step):
-    """Drive ``distance`` m along ``theta`` from (x, y); stop at the last free position.
-    Returns (x, y, distance actually driven)."""
-    c, s = np.cos(theta), np.sin(theta)
-    n = int(np.ceil(distance / step))
-    done = 0.0
-    for k in range(1, n + 1):
-        d = min(k * step, distance)
-        if not point_free(x + c * d, y + s * d, floors, obstacles, radius):
-            break
-        done = d
-    return x + c * done, y + s * done, done
+def clearance_table(free_map):
+    """(ny * nx,) int32 flat over the raster: -1 on occupied cells, else the largest k >= 0
+    such that every cell within Chebyshev distance k is free (the raster's outside counts as
+    occupied). A position in a cell of clearance k can move up to k cells in any direction
+    without leaving free cells."""
+    from scipy import ndimage
+    padded = np.pad(np.asarray(free_map, bool), 1)
+    d = ndimage.distance_transform_cdt(padded, metric="chessboard")[1:-1, 1:-1]
+    return np.where(free_map, d - 1, -1).astype(np.int32).ravel()
+
+
+@njit(cache=True, inline="always")
+def free_run(x, y, c, s, distance, clear, nx, ny, x0, y0, inv_res):
+    """Metres (<= ``distance``) that a drive from (x, y) along the unit vector (c, s) covers
+    before the first occupied raster cell; 0 from an occupied or off-raster start. Clear
+    stretches are jumped by the clearance table, the rest walked cell boundary by boundary;
+    a blocked drive stops ``STOP_GAP_M`` short of the blocking cell."""
+    res = 1.0 / inv_res
+    ix, iy = int(np.floor((x - x0) * inv_res)), int(np.floor((y - y0) * inv_res))
+    if distance <= 0.0 or ix < 0 or iy < 0 or ix >= nx or iy >= ny or clear[iy * nx + ix] < 0:
+        return 0.0
+    sx = 1 if c > 0.0 else -1
+    sy = 1 if s > 0.0 else -1
+    t = 0.0
+    while True:
+        k = clear[iy * nx + ix]
+        if k > 0:                         # every cell within k is free: jump
+            t = min(distance, t + k * res * (1.0 - 1e-9))
+            if t >= distance:
+                return distance
+            ix = int(np.floor((x + t * c - x0) * inv_res))
+            iy = int(np.floor((y + t * s - y0) * inv_res))
+            continue
+        tx = (x0 + (ix + (sx > 0)) * res - x) / c if c != 0.0 else np.inf
+        ty = (y0 + (iy + (sy > 0)) * res - y) / s if s != 0.0 else np.inf
+        t_next = min(tx, ty)
+        if t_next > distance:
+            return distance
+        jx = ix + sx if tx <= ty else ix
+        jy = iy + sy if ty <= tx else iy
+        blocked = jx < 0 or jy < 0 or jx >= nx or jy >= ny or clear[jy * nx + jx] < 0
+        if tx == ty and not blocked:      # through a corner: both side cells must be free
+            blocked = clear[iy * nx + jx] < 0 or clear[jy * nx + ix] < 0
+        if blocked:                       # every point before t_next lies on a free cell
+            return max(0.0, t_next - STOP_GAP_M)
+        ix, iy, t = jx, jy, max(t, t_next)
 
 
 @dataclass(frozen=True)
@@ -87,8 +116,15 @@ class MotionNoise:
 
     def __post_init__(self):
         for name in ("rot_abs_deg", "rot_rel", "fwd_abs_m", "fwd_rel"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"MotionNoise.{name} must be >= 0, got {getattr(self, name)}")
+            v = getattr(self, name)
+            if not (v >= 0 and np.isfinite(v)):
+                raise ValueError(f"MotionNoise.{name} must be a finite number >= 0, got {v}")
+
+    def sd(self, rot_deg, fwd_m):
+        """(rotation sd deg, drive sd m) of the action (rot_deg, fwd_m); no drive noise when
+        fwd_m is 0."""
+        return (self.rot_abs_deg + self.rot_rel * abs(rot_deg),
+                self.fwd_abs_m + self.fwd_rel * abs(fwd_m) if fwd_m != 0 else 0.0)
 
 
 def wrap_angle(theta):
