@@ -1,9 +1,16 @@
-"""egoloc: active self-localization from coarse egocentric topological maps."""
+"""egoloc: active self-localization from coarse egocentric topological maps.
 
-LABELS = ("wall", "floor", "ceiling", "bed", "door", "table", "sofa",
-          "refrigerator", "tv", "other")
-LABEL_ID = {name: i for i, name in enumerate(LABELS)}
+Importing the package loads only the label vocabulary; ``egoloc.workspace`` and
+``egoloc.places`` load on first use.
+"""
+import importlib
 
-from egoloc import workspace, places  # noqa: E402  (LABELS must exist first)
+from egoloc.labels import LABEL_ID, LABELS
 
 __all__ = ["LABELS", "LABEL_ID", "workspace", "places"]
+
+
+def __getattr__(name):
+    if name in ("workspace", "places"):
+        return importlib.import_module(f"egoloc.{name}")
+    raise AttributeError(f"module 'egoloc' has no attribute {name!r}")

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
-from egoloc.scene_graph import N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, parse
+from egoloc.scene_graph import N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse
 
 FORMAT_VERSION = 1
 SPLITS = ("train", "test")
@@ -94,9 +94,7 @@ def _unpack(features, node_ptr, boxes, edges, edge_ptr):
     per_label = N_SIZES * N_LOCATIONS
     for i in range(len(node_ptr) - 1):
         f = features[node_ptr[i]:node_ptr[i + 1]].astype(np.int64)
-        x = np.zeros((len(f), N_FEATURES), np.float32)
-        x[np.arange(len(f)), f] = 1.0
-        maps.append(EgoMap(x, edges[edge_ptr[i]:edge_ptr[i + 1]].T.astype(np.int64),
+        maps.append(EgoMap(one_hot(f), edges[edge_ptr[i]:edge_ptr[i + 1]].T.astype(np.int64),
                            f // per_label, boxes[node_ptr[i]:node_ptr[i + 1]].astype(np.int64)))
     return maps
 

@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from egoloc.gcn import reciprocal_ranks
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.scene_graph import parse
 
 MODES = ("active", "passive", "single")
 
 # Table 1 action set: (rotate deg, forward m). More rotations than the paper's long-term set
-# (DESIGN.md), as the paper's first set had: four turns in place, four turn-and-drive moves and
+# (docs/design/episode.md), as the paper's first set had: four turns in place, four turn-and-drive moves and
 # a plain drive, so the robot can both look around and change its viewpoint.
 TABLE1_ACTIONS = ((0.0, 1.0), (30.0, 0.0), (-30.0, 0.0), (90.0, 0.0), (-90.0, 0.0),
                   (180.0, 0.0), (45.0, 0.5), (-45.0, 0.5), (0.0, 0.5))

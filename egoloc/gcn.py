@@ -220,12 +220,3 @@ class GCNClassifier:
         model.load_state_dict(ckpt["state_dict"])
         return cls(config, progress=False, extra=ckpt["extra"])._set_model(model)
 
-
-def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
-    """rr[c] = 1 / (rank(c) + 1), rank 0 = highest score, ties by class index; along the
-    last axis, float64."""
-    scores = np.asarray(scores, np.float64)
-    order = np.argsort(-scores, axis=-1, kind="stable")
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.broadcast_to(np.arange(scores.shape[-1]), order.shape), -1)
-    return 1.0 / (rank + 1.0)

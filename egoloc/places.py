@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from sklearn.cluster import KMeans
 
 
 @njit(cache=True)
@@ -115,15 +114,21 @@ class GridPlaces:
 class KMeansPlaces:
     """Unsupervised prototype places: KMeans over viewpoints (x, y, s cos theta, s sin theta).
 
-    n_classes: K (default: the 2 m x 30 deg grid's class count of the workspace).
+    n_classes: the K asked for (default: the 2 m x 30 deg grid's class count of the
+    workspace); the fitted K is the ``n_classes`` property, the number of centroids.
     heading_scale: s in metres per radian; default cell_m / bin_rad = 2 / (pi/6) = 3.82, so
     a 30 degree turn weighs like a 2 m step, matching the grid's resolution.
     """
 
     def __init__(self, n_classes=None, heading_scale=2.0 / np.radians(30.0), seed=0):
-        self.n_classes = n_classes
+        self.requested_classes = n_classes
         self.heading_scale = heading_scale
         self.seed = seed
+
+    @property
+    def n_classes(self):
+        """K of the fitted partition (AttributeError before ``fit``)."""
+        return len(self.centroids_)
 
     def embed(self, poses):
         poses = _as_poses(poses)
@@ -133,12 +138,13 @@ class KMeansPlaces:
 
     def fit(self, poses, ws=None):
         """Cluster training viewpoints (n, 3); K defaults to GridPlaces(ws).n_classes."""
-        k = self.n_classes if self.n_classes is not None else GridPlaces(ws).n_classes
+        from sklearn.cluster import KMeans
+        k = self.requested_classes
+        k = GridPlaces(ws).n_classes if k is None else k
         if k < 1 or k > len(poses):
             raise ValueError(f"K must be in 1..{len(poses)} (number of viewpoints), got {k}")
         km = KMeans(n_clusters=k, n_init=1, random_state=self.seed).fit(self.embed(poses))
         self.centroids_ = np.ascontiguousarray(km.cluster_centers_)
-        self.n_classes = k
         return self
 
     def classify(self, poses):

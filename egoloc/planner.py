@@ -2,16 +2,11 @@
 
 State. A particle filter's per-class score vector s (K,) is read as visual words: its top-M
 classes, with reciprocal-rank weights 1/(rank+1) (rank 0 = best, ties to the lower class index).
-M = 8 by default: the weights fall as 1/(r+1), so the top 8 ranks hold 93 % of the squared norm
-of the full RR vector (sum 1/(r+1)^2 = 1.53 of pi^2/6 = 1.64) and thus dominate any dot product
-between two states, while 8 words keep a query to 8 short posting scans. Measured on 1,000
-validation episodes of ws806 (``egoloc study``), M = 4 / 8 / 16 give the same top-1 within
-noise: GCN 32.1 / 32.2 / 32.3 %, histogram 13.0 / 13.0 / 14.2 %.
 
 Similarity. sim(x, y) = sum over shared words of w_x * w_y (dot product of the sparse RR vectors).
 It is computed exactly in integers: rank r weighs L // (r+1) with L = lcm(1..M), and the float
-returned is that integer / L^2. Ties are frequent with RR weights, so exact arithmetic makes them
-true ties, broken by the lower item id, identically here and in `brute_force_topk`.
+returned is that integer / L^2, so the frequent ties of RR weights are true ties, broken by the
+lower item id, here and in any brute-force reference alike.
 
 Database. Triplets (s, a, q) are stored as a struct of arrays that doubles when full: words
 (N, M) int32 (the word at each rank; the weight follows from the rank), action (N,) int32 and
@@ -22,17 +17,10 @@ capacity P (`posting_cap`) holding (item id, rank of the word in that item) for 
 recent items of that action containing the word; older entries are overwritten. A query scans
 the M postings of its words, at most M * P entries, accumulating sim per item in a temporary
 open-addressing hash table of fixed size (the paper's "temporary hash table that maps score
-values to items"), then keeps the k best. Nothing touched depends on N, so a query costs
-O(M * P) whatever the database size. While no posting of the query's words has overflowed the
-result equals brute force exactly; past that, an item counts only the words under which it is
-still indexed, which biases retrieval towards recent items - whose q values are the fresher.
-P = 16 by default: a saturated query scans at most M * P = 128 entries, so a query costs little
-more than the call itself, whatever the database (``make bench``: within 1.5x from 10^2 to 10^6
-triplets). Table 1's 10,000 training episodes store 30,000 triplets, on average 41 per
-(action, word) on ws801, so busy postings overflow and retrieval leans to each word's 16 most
-recent items. On 1,000 validation episodes of ws806 (``egoloc study``) that costs nothing
-measurable against P = 64: GCN 32.2 % against 32.0 % top-1 (paired McNemar p = 0.96),
-histogram 13.0 % against 12.1 % (p = 0.58).
+values to items"), then keeps the k best: O(M * P) whatever the database size. While no posting
+of the query's words has overflowed the result equals brute force exactly; past that, an item
+counts only the words under which it is still indexed, which biases retrieval towards recent
+items, whose q values are the fresher.
 
 Q estimate. Q(s, a) = mean q of the k = 4 most similar items of action a; the mean of fewer
 when fewer share a word with s; `q_init` (0.0) when none does.
@@ -48,22 +36,23 @@ Exploration. Episodes are counted from 0; episodes 0..24 (`n_random_episodes`) a
 random, later ones are epsilon-greedy with epsilon = 1 / (0.1 (episode + 1) + 1). Greedy ties go
 to the lower action index.
 
+``Planner`` is the interface the robot drives (NNQPlanner and the policy study's fixed
+policies satisfy it). Why M = 8 and P = 16, with the measurements: docs/design/planner.md.
 The kernels share the planner's scratch buffers: one planner must not be queried from two
 threads at once.
 """
 import json
 import math
-import time
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
-import scipy.sparse
 from numba import njit
 
 FORMAT_VERSION = 1
 _MAX_M = 20  # M * lcm(1..M)^2 must fit in int64
 
 
-def _int_weights(m):
+def int_weights(m):
     """Integer RR weights L // (r+1) for ranks 0..m-1, L = lcm(1..m); also returns L."""
     lcm = math.lcm(*range(1, m + 1))
     return lcm // np.arange(1, m + 1, dtype=np.int64), lcm
@@ -74,6 +63,30 @@ def epsilon(episode, n_random_episodes=25):
     if episode < n_random_episodes:
         return 1.0
     return 1.0 / (0.1 * (episode + 1) + 1.0)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """What the robot asks of a planner: an action index for a state (K,) of class scores.
+    A learning planner also has ``update(s, a, r, s_next, done)``."""
+
+    def act(self, scores, episode: int, greedy: bool = False) -> int: ...
+
+
+class Index(NamedTuple):
+    """Per-action ring buffers, shape (n_actions, K, posting_cap), and their fill counts."""
+    post_ids: np.ndarray     # int32 item ids
+    post_rank: np.ndarray    # int8 rank of the word in that item
+    post_count: np.ndarray   # (n_actions, K) int64 items ever pushed
+
+
+class Scratch(NamedTuple):
+    """A query's temporary hash table and its k-best result."""
+    keys: np.ndarray         # int32 item ids, -1 where free
+    vals: np.ndarray         # int64 accumulated integer similarity
+    used: np.ndarray         # int32 slots touched by this query
+    out_ids: np.ndarray      # (k,) int64 best items
+    out_sims: np.ndarray     # (k,) int64 their integer similarities
 
 
 # ----------------------------------------------------------------------------------- kernels
@@ -178,7 +191,7 @@ def _q_of_words(words, a, k, q_init, wint, index, scratch, item_q):
     n = _knn(words, a, k, wint, index, scratch)
     if n == 0:
         return q_init
-    out_ids = scratch[3]
+    out_ids = scratch.out_ids
     total = 0.0
     for j in range(n):
         total += item_q[out_ids[j]]
@@ -193,7 +206,7 @@ def _q_action(scores, a, k, q_init, wint, index, scratch, item_q):
 @njit(cache=True)
 def _q_all(scores, k, q_init, wint, index, scratch, item_q):
     words = _top_words(scores, wint.shape[0])
-    n_actions = index[2].shape[0]
+    n_actions = index.post_count.shape[0]
     q = np.empty(n_actions, np.float64)
     for a in range(n_actions):
         q[a] = _q_of_words(words, a, k, q_init, wint, index, scratch, item_q)
@@ -211,7 +224,7 @@ def _update(s, a, r, s_next, done, alpha, gamma, q_init, k, wint, index, scratch
     n = _knn(words, a, k, wint, index, scratch)
     q_hat = q_init
     if n > 0:
-        out_ids = scratch[3]
+        out_ids = scratch.out_ids
         q_hat = 0.0
         for j in range(n):
             q_hat += item_q[out_ids[j]]
@@ -226,30 +239,6 @@ def _update(s, a, r, s_next, done, alpha, gamma, q_init, k, wint, index, scratch
     return q_new
 
 
-@njit(cache=True)
-def _synthetic_words(n, n_classes, m, seed):
-    """PF-like states: a centre class from a Zipf(1) law over a random permutation of the
-    classes (some places are visited far more), then m-1 distinct classes within +-3m of it."""
-    np.random.seed(seed)
-    perm = np.random.permutation(n_classes)
-    cdf = np.cumsum(1.0 / np.arange(1, n_classes + 1))
-    cdf /= cdf[-1]
-    out = np.empty((n, m), np.int32)
-    for i in range(n):
-        c = perm[min(np.searchsorted(cdf, np.random.random()), n_classes - 1)]
-        out[i, 0] = c
-        j = 1
-        while j < m:
-            w = (c + np.random.randint(-3 * m, 3 * m + 1)) % n_classes
-            fresh = True
-            for t in range(j):
-                fresh = fresh and out[i, t] != w
-            if fresh:
-                out[i, j] = w
-                j += 1
-    return out
-
-
 # -------------------------------------------------------------------------------- public API
 def state_words(scores, m):
     """Top-m classes of `scores` (K,), best first, ties to the lower index, and their
@@ -258,24 +247,6 @@ def state_words(scores, m):
     if not 1 <= m <= scores.shape[0]:
         raise ValueError(f"m={m} must be in 1..{scores.shape[0]}")
     return _top_words(scores, m), 1.0 / np.arange(1, m + 1)
-
-
-def brute_force_topk(query_scores, stored_states, k, m):
-    """Reference search: dense RR vectors of the top-m words of every stored state (N, K),
-    all N dot products, best k first (ties to the lower row). Only rows sharing a word with the
-    query are returned: (ids int64 (<=k,), sims float64 (<=k,)), exact as in the index."""
-    stored_states = np.asarray(stored_states, dtype=np.float64)
-    n, n_classes = stored_states.shape
-    wint, lcm = _int_weights(m)
-    rows = np.argsort(-stored_states, axis=1, kind="stable")[:, :m]
-    dense = np.zeros((n, n_classes), np.int64)
-    np.put_along_axis(dense, rows, wint[None, :], axis=1)
-    query = np.zeros(n_classes, np.int64)
-    query[np.argsort(-np.asarray(query_scores, dtype=np.float64), kind="stable")[:m]] = wint
-    sims = dense @ query
-    order = np.lexsort((np.arange(n), -sims))
-    ids = order[sims[order] > 0][:k]
-    return ids.astype(np.int64), sims[ids] / float(lcm * lcm)
 
 
 class NNQPlanner:
@@ -298,15 +269,16 @@ class NNQPlanner:
         self.posting_cap, self.n_random_episodes = int(posting_cap), int(n_random_episodes)
         self.seed = int(seed)
         self._rng = np.random.default_rng(seed)
-        self._wint, lcm = _int_weights(self.m)
-        self._sim_scale = float(lcm * lcm)
+        self.word_weights, lcm = int_weights(self.m)
+        self.sim_scale = float(lcm * lcm)
         shape = (self.n_actions, self.n_classes)
-        self._index = (np.zeros(shape + (self.posting_cap,), np.int32),
-                       np.zeros(shape + (self.posting_cap,), np.int8),
-                       np.zeros(shape, np.int64))
+        self._index = Index(np.zeros(shape + (self.posting_cap,), np.int32),
+                            np.zeros(shape + (self.posting_cap,), np.int8),
+                            np.zeros(shape, np.int64))
         table = 1 << (8 * self.m * self.posting_cap - 1).bit_length()
-        self._scratch = (np.full(table, -1, np.int32), np.zeros(table, np.int64),
-                         np.zeros(table, np.int32), np.zeros(self.k, np.int64), np.zeros(self.k, np.int64))
+        self._scratch = Scratch(np.full(table, -1, np.int32), np.zeros(table, np.int64),
+                                np.zeros(table, np.int32), np.zeros(self.k, np.int64),
+                                np.zeros(self.k, np.int64))
         self._n = 0
         self._words = np.zeros((1024, self.m), np.int32)
         self._action = np.zeros(1024, np.int32)
@@ -337,7 +309,14 @@ class NNQPlanner:
             raise ValueError(f"scores must have shape ({self.n_classes},), got {scores.shape}")
         return scores
 
-    def _add_words(self, words, actions, q):
+    def item_words(self, ids):
+        """(len(ids), m) int32 copy of stored items' words, best rank first."""
+        ids = np.asarray(ids, np.int64)
+        if ids.size and not (0 <= ids.min() and ids.max() < self._n):
+            raise ValueError(f"item ids must be in 0..{self._n - 1}")
+        return self._words[ids].copy()
+
+    def add_items(self, words, actions, q):
         """Bulk insert: words (n, m) int32 (word per rank), actions (n,), q (n,)."""
         words = np.ascontiguousarray(words, dtype=np.int32)
         actions = np.ascontiguousarray(actions, dtype=np.int32)
@@ -358,7 +337,7 @@ class NNQPlanner:
         states = np.ascontiguousarray(states, dtype=np.float64)
         if states.ndim != 2 or states.shape[1] != self.n_classes:
             raise ValueError(f"states must have shape (n, {self.n_classes})")
-        self._add_words(_top_words_rows(states, self.m), actions, q)
+        self.add_items(_top_words_rows(states, self.m), actions, q)
         return self
 
     def _action_id(self, action):
@@ -368,18 +347,18 @@ class NNQPlanner:
 
     def neighbours(self, scores, action):
         """Shortlist of action's index for state `scores`: (item ids int64, sims float64), best first."""
-        n = _knn(_top_words(self._scores(scores), self.m), self._action_id(action), self.k, self._wint,
+        n = _knn(_top_words(self._scores(scores), self.m), self._action_id(action), self.k, self.word_weights,
                  self._index, self._scratch)
-        return self._scratch[3][:n].copy(), self._scratch[4][:n] / self._sim_scale
+        return self._scratch.out_ids[:n].copy(), self._scratch.out_sims[:n] / self.sim_scale
 
     def q_value(self, scores, action):
         """Q(s, a): mean q of the shortlist, q_init when it is empty."""
-        return _q_action(self._scores(scores), self._action_id(action), self.k, self.q_init, self._wint,
+        return _q_action(self._scores(scores), self._action_id(action), self.k, self.q_init, self.word_weights,
                          self._index, self._scratch, self._q)
 
     def q_values(self, scores):
         """Q(s, a) for every action, (n_actions,) float64."""
-        return _q_all(self._scores(scores), self.k, self.q_init, self._wint, self._index,
+        return _q_all(self._scores(scores), self.k, self.q_init, self.word_weights, self._index,
                       self._scratch, self._q)
 
     def act(self, scores, episode, greedy=False):
@@ -396,7 +375,7 @@ class NNQPlanner:
         s_next = s if done else self._scores(s_next)
         self._reserve(1)
         q_new = _update(s, a, float(r), s_next, bool(done), self.alpha, self.gamma, self.q_init,
-                        self.k, self._wint, self._index, self._scratch,
+                        self.k, self.word_weights, self._index, self._scratch,
                         self._words, self._action, self._q, self._n)
         self._n += 1
         return q_new
@@ -411,12 +390,12 @@ class NNQPlanner:
         """A new planner (same parameters) holding this one's first n triplets: the index as it
         stood after n updates, rebuilt by re-insertion as `load` does."""
         planner = type(self)(**self.get_params())
-        planner._add_words(self._words[:n], self._action[:n], self._q[:n])
+        planner.add_items(self._words[:n], self._action[:n], self._q[:n])
         return planner
 
     def posting_lengths(self):
         """(n_actions, K) int64: entries a query scans in each (action, word) posting."""
-        return np.minimum(self._index[2], self.posting_cap)
+        return np.minimum(self._index.post_count, self.posting_cap)
 
     def save(self, path):
         """Write params, triplets and RNG state to an .npz (np.savez, no pickle)."""
@@ -434,91 +413,7 @@ class NNQPlanner:
             if version != FORMAT_VERSION:
                 raise ValueError(f"planner format {version}, expected {FORMAT_VERSION}")
             planner = cls(**json.loads(str(f["params"])))
-            planner._add_words(f["words"], f["actions"], f["q"])
+            planner.add_items(f["words"], f["actions"], f["q"])
             planner._rng.bit_generator.state = json.loads(str(f["rng_state"]))
         return planner
 
-
-# -------------------------------------------------------------------------------- benchmark
-def _words_to_scores(words, n_classes):
-    scores = np.zeros(n_classes)
-    scores[words] = np.arange(len(words), 0, -1)
-    return scores
-
-
-def _best_us(fn, n, repeats):
-    """Best over `repeats` rounds of the mean time of fn(0..n-1), in us (the machine is shared)."""
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for i in range(n):
-            fn(i)
-        best = min(best, time.perf_counter() - t0)
-    return best / n * 1e6
-
-
-def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=648, n_actions=9,
-                      posting_cap=16, repeats=5, seed=0):
-    """Query time of the bounded index against a brute-force scan, per database size.
-
-    Each planner holds `size` synthetic PF-like triplets (`_synthetic_words`) spread evenly over
-    the actions; query i asks action i % n_actions. Brute force = a sparse dot product with every
-    stored RR vector of the action (scipy CSR), then the k best. Times are the best of `repeats`
-    rounds, each round timing every size in turn. Returns, per size, a dict: size; fill_s (bulk insert, s); index_us_per_query (one
-    Q(s, a) through `q_value`, us); index_us_q_values (all actions through `q_values`, us);
-    brute_us_per_query (us); entries_per_query (posting entries one query scans, <= m *
-    posting_cap); exact_frac (queries whose k best similarities equal brute force's);
-    sim_ratio (mean of summed k best similarities, index / brute force); compile_s (first kernel
-    calls, before any size: compilation or Numba cache load, s).
-    """
-    t0 = time.perf_counter()
-    warm = NNQPlanner(n_actions, n_classes, posting_cap=posting_cap, seed=seed)
-    warm._add_words(_synthetic_words(10, n_classes, warm.m, seed), np.zeros(10), np.zeros(10))
-    warm.q_value(np.ones(n_classes), 0)
-    warm.q_values(np.ones(n_classes))
-    warm.neighbours(np.ones(n_classes), 0)
-    compile_s = time.perf_counter() - t0
-    queries = _synthetic_words(n_queries, n_classes, warm.m, seed + 1)
-    query_scores = [_words_to_scores(w, n_classes) for w in queries]
-    built = []
-    for size in sizes:
-        planner = NNQPlanner(n_actions, n_classes, posting_cap=posting_cap, seed=seed)
-        words = _synthetic_words(size, n_classes, planner.m, seed)
-        actions = np.arange(size) % n_actions
-        t0 = time.perf_counter()
-        planner._add_words(words, actions, np.random.default_rng(seed).standard_normal(size))
-        fill_s = time.perf_counter() - t0
-        csr = []
-        for a in range(n_actions):
-            mine = words[actions == a]
-            data = np.broadcast_to(planner._wint, mine.shape).ravel()
-            csr.append(scipy.sparse.csr_matrix(
-                (data, mine.ravel(), np.arange(0, mine.size + 1, planner.m)), shape=(len(mine), n_classes)))
-
-        def brute(i, planner=planner, csr=csr):
-            qvec = np.zeros(n_classes, np.int64)
-            qvec[queries[i]] = planner._wint
-            sims = csr[i % n_actions] @ qvec
-            best = sims[np.argpartition(-sims, min(planner.k, len(sims)) - 1)[:planner.k]]
-            return np.sort(best[best > 0])[::-1] / planner._sim_scale
-
-        timed = {"index_us_per_query": lambda i, p=planner: p.q_value(query_scores[i], i % n_actions),
-                 "index_us_q_values": lambda i, p=planner: p.q_values(query_scores[i]),
-                 "brute_us_per_query": brute}
-        built.append((size, fill_s, planner, brute, timed))
-    best = [dict.fromkeys(b[4], np.inf) for b in built]
-    for _ in range(repeats):         # sizes interleaved: a noisy spell hits them all alike
-        for (_, _, _, _, timed), out in zip(built, best):
-            for key, fn in timed.items():
-                out[key] = min(out[key], _best_us(fn, n_queries, 1))
-    results = []
-    for (size, fill_s, planner, brute, _), times in zip(built, best):
-        count = planner.posting_lengths()
-        entries = np.mean([count[i % n_actions, queries[i]].sum() for i in range(n_queries)])
-        pairs = [(planner.neighbours(query_scores[i], i % n_actions)[1], brute(i)) for i in range(n_queries)]
-        results.append(dict(
-            size=size, fill_s=fill_s, **times, entries_per_query=float(entries),
-            exact_frac=float(np.mean([np.array_equal(f, b) for f, b in pairs])),
-            sim_ratio=float(np.mean([f.sum() / b.sum() for f, b in pairs if len(b)])),
-            compile_s=compile_s))
-    return results

@@ -1,35 +1,37 @@
 """Reciprocal-rank particle filter (RRPF, paper section 3.2, Algorithm 1).
 
-Particles are a struct of arrays ``P`` (5, n) float64: x, y (m), heading as a unit vector
-(c, s), and the fused score; ``cls`` (n,) int32 is each particle's place class (-1: occupied
-or off the map). The hot loops are module-level Numba kernels that take every random number
-as a pre-drawn array, so a plain transcription fed the same numbers must agree with them;
-``RRPF`` is the thin stateful class above them and ``NumpyRRPF`` the same filter in plain
-vectorised NumPy (the peer for benchmarks). ``ablation`` and ``benchmark_update`` measure the
-design decisions and the speed.
+Particles are a struct of arrays (5, n) float64: x, y (m), heading as a unit vector (c, s),
+and the fused score; ``cls`` (n,) int32 is each particle's place class (-1: occupied or off
+the map). The hot loops are module-level Numba kernels that take every random number as a
+pre-drawn array, so a plain transcription fed the same numbers must agree with them (the
+NumPy peer in ``egoloc.experiments.lab_rrpf``); ``RRPF`` is the thin stateful class above
+them. ``reciprocal_ranks`` turns a classifier's scores into the filter's observation.
+Design choices and their measurements: docs/design/rrpf.md.
 """
 from __future__ import annotations
 
 import math
-import time
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+
+from egoloc.workspace.motion import noise_sd
 
 WEIGHTS = ("score", "square", "exp", "latest")   # resampling weight = f(particle score)
 
 
 @njit(cache=True, error_model="numpy")
-def heading_bin(c, s, cb):
+def heading_bin(c, s, cos_bounds):
     """floor((theta mod 2 pi) / bin) of the unit heading (c, s) without atan2 or branches, for
     an even number of bins: a heading in the lower half-plane is turned by pi (exact negation),
-    then its cosine, decreasing on [0, pi], is compared with ``cb`` = cos(k * bin), k = 1 ..
-    n_bins / 2 - 1 (a tuple)."""
+    then its cosine, decreasing on [0, pi], is compared with ``cos_bounds`` = cos(k * bin),
+    k = 1 .. n_bins / 2 - 1 (a tuple)."""
     lower = (s < 0.0) | ((s == 0.0) & (c < 0.0))
     c = c * (1.0 - 2.0 * lower)
-    b = (len(cb) + 1) * lower
-    for k in range(len(cb)):
-        b += c <= cb[k]
+    b = (len(cos_bounds) + 1) * lower
+    for k in range(len(cos_bounds)):
+        b += c <= cos_bounds[k]
     return b
 
 
@@ -46,14 +48,14 @@ def raster_cell(x, y, grid):
 
 
 @njit(cache=True, error_model="numpy")
-def classify_kernel(P, cls, table, grid, cb):
+def classify_kernel(particles, cls, table, grid, cos_bounds):
     """cls[i] = class of particle i: table[raster cell] + heading bin, -1 where the table
     says occupied. ``table`` (nx * ny + 1,) int32 holds place index * n_bins on free raster
     cells (raster order) and -1 on occupied ones and on the sentinel.
     (Helpers take no arrays: passing one costs atomic reference counting per call.)"""
     for i in range(cls.shape[0]):
-        k = table[raster_cell(P[0, i], P[1, i], grid)]
-        cls[i] = k + heading_bin(P[2, i], P[3, i], cb) if k >= 0 else -1
+        k = table[raster_cell(particles[0, i], particles[1, i], grid)]
+        cls[i] = k + heading_bin(particles[2, i], particles[3, i], cos_bounds) if k >= 0 else -1
 
 
 @njit(cache=True, error_model="numpy")
@@ -127,17 +129,17 @@ def total_weight(score, cls, rr, weight, tau, top):
 
 
 @njit(cache=True, error_model="numpy")
-def update_kernel(P, Q, cls, cls_out, rr, weight, tau, carry, u0, pooled):
+def update_kernel(particles, spare, cls, cls_out, rr, weight, tau, carry, u0, pooled):
     """Observation, reciprocal-rank fusion and resampling (steps 9-17).
 
     score += rr[cls] (or = rr[cls] when not ``carry``; nothing for cls -1); weights by
     ``particle_weight``, 0 for occupied particles, uniform over the free ones when all
     weights vanish; systematic resampling with offset ``u0`` in [0, 1) copies rows of
-    ``P``/``cls`` into ``Q``/``cls_out`` (a copy keeps its parent's score) and max-pools the
-    copies' scores per class into ``pooled``. The cumulative weights are re-summed during the
+    ``particles``/``cls`` into ``spare``/``cls_out`` (a copy keeps its parent's score) and
+    max-pools the copies' scores per class into ``pooled``. The cumulative weights are re-summed during the
     walk, in the same order, instead of stored. Returns the total weight; 0 means every
     particle was occupied and nothing was written."""
-    score = P[4]
+    score = particles[4]
     n = score.shape[0]
     top = total = 0.0
     last = -1
@@ -169,7 +171,7 @@ def update_kernel(P, Q, cls, cls_out, rr, weight, tau, carry, u0, pooled):
             k = cls[i]
             acc += particle_weight(score[i], rr[max(k, 0)], k >= 0, mode, tau, top)
         for r in range(5):
-            Q[r, j] = P[r, i]
+            spare[r, j] = particles[r, i]
         k = cls[i]
         cls_out[j] = k
         pooled[k] = max(pooled[k], score[i])
@@ -186,12 +188,19 @@ def pool_kernel(cls, score, out):
             out[k] = score[i]
 
 
-def _odometry(odometry):
+def read_odometry(odometry):
     """(rotation rad, forward m) from a ``ws.step`` info dict or a pair."""
     if isinstance(odometry, dict):
         return float(odometry["rotation"]), float(odometry["forward"])
     rot, fwd = odometry
     return float(rot), float(fwd)
+
+
+class Geometry(NamedTuple):
+    """The map arguments every kernel takes after the particle arrays."""
+    table: np.ndarray        # (nx * ny + 1,) int32: place index * n_bins per raster cell, -1
+    grid: tuple              # (x0 m, y0 m, 1 / resolution 1/m, nx, ny) of the free raster
+    cos_bounds: tuple        # cos(k * bin rad), k = 1 .. n_bins / 2 - 1
 
 
 class RRPF:
@@ -203,30 +212,15 @@ class RRPF:
     motion_noise = (rot_abs rad, rot_rel, fwd_abs m, fwd_rel): per-particle Gaussian sd
     rot_abs + rot_rel * |rotation| rad on each turn and fwd_abs + fwd_rel * |forward| m on each
     drive (none on a zero drive); None: the workspace's own actuation noise model.
-
-    Decisions the paper leaves open, with ``ablation``'s top-1 (2 x 1000 synthetic 4-view
-    episodes on ws801, simulated classifier of single-view top-1 0.52; differences under
-    about 1.5 points are noise):
-    - scores carry through resampling (``carry``): a copy keeps its parent's fused score, so
-      class_scores fuses the evidence of every view since reset (RRF along the trajectory):
-      0.75; carry=False (every score restarts at 0 before each fusion): 0.64.
-    - resampling weight = f(score), ``weight`` one of WEIGHTS: 'score' (raw, the default:
-      0.75, the plain reading of "new particles based on the updated scores", and no exp per
-      particle), 'square' (0.74), 'exp' (exp((score - max) / tau): 0.75 at tau 0.25, 0.76 at
-      tau 1), 'latest' (rr of this view only, the Bayesian-like choice: 0.75).
-    - roughening: off by default (0.02 m: 0.73, 0.05 m: 0.72): the per-particle motion noise
-      already separates the copies of one parent. ``roughen`` > 0 adds that many m of
-      isotropic Gaussian position jitter in each predict rather than right after
-      resampling: for the next view it is the same jitter (translations commute with the
-      drive; heading roughening is the rot_abs noise every turn already gets), it needs no
-      extra pass, and a jittered particle in occupied space dies at the next update.
-    - motion noise: the workspace's own model (twice that: 0.74).
-    - particles in occupied space (free raster False, or off the raster) get weight 0 and
-      never survive resampling, so after every update all particles are free; if all are
-      occupied the filter re-initialises uniformly (``n_reinit`` counts it) and fuses the
-      same view into the fresh particles.
-    - class_scores: max-pooled score per class; 0 for a class without particles (scores
-      are >= 0, so the planner's state vector is non-negative).
+    carry: a resampled copy keeps its parent's fused score, so ``class_scores`` fuses every
+    view since ``reset``; False restarts every score at 0 before each fusion.
+    weight (one of WEIGHTS), tau: resampling weight = f(score): the score, its square,
+    exp((score - max) / tau), or this view's rr alone.
+    roughen: m of isotropic Gaussian position jitter added in each predict (0: none).
+    Particles in occupied space get weight 0; if all are occupied the filter re-initialises
+    uniformly (``n_reinit`` counts it) and fuses the same view again. class_scores is the
+    max-pooled score per class, 0 for a class without particles. Why these defaults:
+    docs/design/rrpf.md.
 
     Randomness: a pool of float32 standard normals (noise needs no more digits, and it halves
     the kernels' memory traffic) and one of float64 uniforms, drawn once from ``seed``; every
@@ -248,8 +242,8 @@ class RRPF:
             motion_noise = (math.radians(mn.rot_abs_deg), mn.rot_rel, mn.fwd_abs_m, mn.fwd_rel)
         if min(motion_noise) < 0 or roughen < 0 or tau <= 0:
             raise ValueError("noise sds must be >= 0 and tau > 0")
-        per = places.cell_m / ws.raster_res
-        if abs(per - round(per)) > 1e-9 or not np.allclose(places.origin, ws.raster_origin):
+        raster_per_cell = places.cell_m / ws.raster_res
+        if abs(raster_per_cell - round(raster_per_cell)) > 1e-9 or not np.allclose(places.origin, ws.raster_origin):
             raise ValueError("place cells must be aligned with the workspace's free raster")
         if places.n_bins % 2 or places.n_bins > 1024:
             raise ValueError(f"needs an even number of bins <= 1024, got {places.n_bins}")
@@ -258,7 +252,8 @@ class RRPF:
         self.motion_noise = tuple(float(v) for v in motion_noise)
         self.roughen, self.weight, self.tau, self.carry = float(roughen), weight, tau, carry
         iy, ix = np.indices(ws.free_map.shape)
-        cells = places.cell_table[iy // int(round(per)), ix // int(round(per))]
+        step = int(round(raster_per_cell))
+        cells = places.cell_table[iy // step, ix // step]
         table = np.where(ws.free_map, cells * places.n_bins, -1).astype(np.int32)
         if (table[ws.free_map] < 0).any():
             raise ValueError("a free raster cell lies outside every place")
@@ -267,8 +262,8 @@ class RRPF:
         a = np.arange(1, places.n_bins // 2) * places.bin_rad
         grid = (float(ws.raster_origin[0]), float(ws.raster_origin[1]), 1.0 / ws.raster_res,
                 table.shape[1], table.shape[0])
-        # (table + sentinel, grid, cb): the map arguments of every kernel
-        self.geometry = (np.append(table.ravel(), np.int32(-1)), grid, tuple(np.cos(a)))
+        self.geometry = Geometry(np.append(table.ravel(), np.int32(-1)), grid,
+                                 tuple(np.cos(a)))
         self._free_iy, self._free_ix = np.nonzero(ws.free_map)
         self.rng = np.random.default_rng(seed)
         self._pools = {"normal": self.rng.standard_normal(max(pool_size, 8 * self.n),
@@ -276,7 +271,7 @@ class RRPF:
                        "uniform": self.rng.random(max(pool_size >> 4, 8 * self.n))}
         self._offsets = {"normal": 0, "uniform": 0}
         self._restart_rng = self.rng           # where a pool that runs out restarts
-        self._P, self._Q = np.empty((5, self.n)), np.empty((5, self.n))
+        self._particles, self._spare = np.empty((5, self.n)), np.empty((5, self.n))
         self._cls, self._cls_q = np.empty(self.n, np.int32), np.empty(self.n, np.int32)
         self._pooled = np.empty(self.n_classes)
         self._pooled_fresh = False             # _pooled holds class_scores of the particles
@@ -290,11 +285,6 @@ class RRPF:
             off = int(self._restart_rng.integers(0, pool.shape[0] - size + 1))
         self._offsets[kind] = off + size
         return pool[off:off + size]
-
-    def _motion_sd(self, rot, fwd):
-        """(turn sd rad, drive sd m) for the executed (rotation rad, forward m)."""
-        ra, rr_, fa, fr = self.motion_noise
-        return ra + rr_ * abs(rot), (fa + fr * abs(fwd)) if fwd != 0.0 else 0.0
 
     def reset(self, rng=None):
         """Particles uniform over the free raster (a free cell uniformly, then a uniform
@@ -311,19 +301,19 @@ class RRPF:
         k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)
         res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
         a = 2.0 * np.pi * u[3]
-        self._P[0] = x0 + (self._free_ix[k] + u[1]) * res
-        self._P[1] = y0 + (self._free_iy[k] + u[2]) * res
-        self._P[2], self._P[3], self._P[4] = np.cos(a), np.sin(a), 0.0
-        classify_kernel(self._P, self._cls, *self.geometry)
+        self._particles[0] = x0 + (self._free_ix[k] + u[1]) * res
+        self._particles[1] = y0 + (self._free_iy[k] + u[2]) * res
+        self._particles[2], self._particles[3], self._particles[4] = np.cos(a), np.sin(a), 0.0
+        classify_kernel(self._particles, self._cls, *self.geometry)
         self._pooled_fresh = False
 
     def predict(self, odometry):
         """Move the particles by the executed motion: ``ws.step``'s info dict or a pair
         (rotation rad counter-clockwise, forward m along the new heading)."""
-        rot, fwd = _odometry(odometry)
-        rot_sd, fwd_sd = self._motion_sd(rot, fwd)
-        predict_kernel(self._P, self._cls, math.cos(rot), math.sin(rot), rot_sd, fwd, fwd_sd,
-                       self.roughen, self._draw("normal", (4 if self.roughen else 2) * self.n),
+        rot, fwd = read_odometry(odometry)
+        rot_sd, fwd_sd = noise_sd(self.motion_noise, rot, fwd)
+        predict_kernel(self._particles, self._cls, math.cos(rot), math.sin(rot), rot_sd, fwd,
+                       fwd_sd, self.roughen, self._draw("normal", (4 if self.roughen else 2) * self.n),
                        *self.geometry)
         self._pooled_fresh = False
 
@@ -339,11 +329,11 @@ class RRPF:
 
     def _update_once(self, rr):
         """One fusion + resampling; returns the total weight (0: nothing done)."""
-        total = update_kernel(self._P, self._Q, self._cls, self._cls_q, rr,
+        total = update_kernel(self._particles, self._spare, self._cls, self._cls_q, rr,
                               WEIGHTS.index(self.weight), self.tau, self.carry,
                               self._draw("uniform", 1)[0], self._pooled)
         if total > 0.0:
-            self._P, self._Q = self._Q, self._P
+            self._particles, self._spare = self._spare, self._particles
             self._cls, self._cls_q = self._cls_q, self._cls
             self._pooled_fresh = True
         return total
@@ -351,7 +341,7 @@ class RRPF:
     def class_scores(self):
         """(K,) float64: max particle score per class, 0 for a class without particles."""
         if not self._pooled_fresh:             # after reset or predict; update pools itself
-            pool_kernel(self._cls, self._P[4], self._pooled)
+            pool_kernel(self._cls, self._particles[4], self._pooled)
             self._pooled_fresh = True
         return self._pooled.copy()
 
@@ -361,216 +351,19 @@ class RRPF:
 
     def poses(self):
         """(n, 3) particle poses (x, y, theta in [0, 2 pi)), for drawing."""
-        P = self._P
-        return np.column_stack([P[0], P[1], np.mod(np.arctan2(P[3], P[2]), 2 * np.pi)])
+        x, y, c, s = self._particles[:4]
+        return np.column_stack([x, y, np.mod(np.arctan2(s, c), 2 * np.pi)])
 
     def state(self):
         """Copies of the particle arrays: x, y, c, s, score (float64) and cls (int32)."""
-        return dict(zip(("x", "y", "c", "s", "score"), self._P.copy()), cls=self._cls.copy())
+        return dict(zip(("x", "y", "c", "s", "score"), self._particles.copy()), cls=self._cls.copy())
 
 
-class NumpyRRPF(RRPF):
-    """The same filter in plain vectorised NumPy: heading kept as an angle (np.cos/np.sin),
-    np.searchsorted systematic resampling, np.maximum.at pooling. Same pools, same numbers:
-    the peer for benchmarks and a cross-check of the kernels."""
-
-    def reset(self, rng=None):
-        super().reset(rng)
-        self._theta = np.arctan2(self._P[3], self._P[2])
-
-    def _lookup(self, x, y, theta):
-        table, (x0, y0, inv_res, nx, ny) = self.geometry[:2]
-        fx, fy = (x - x0) * inv_res, (y - y0) * inv_res
-        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
-        k = np.full(len(x), -1, np.int32)
-        k[inside] = table[fy[inside].astype(np.int64) * nx + fx[inside].astype(np.int64)]
-        b = np.minimum((np.mod(theta, 2 * np.pi) / self.places.bin_rad).astype(np.int64),
-                       self.places.n_bins - 1)
-        return np.where(k >= 0, k + b, -1).astype(np.int32)
-
-    def predict(self, odometry):
-        rot, fwd = _odometry(odometry)
-        rot_sd, fwd_sd = self._motion_sd(rot, fwd)
-        z = self._draw("normal", (4 if self.roughen else 2) * self.n).reshape(-1, self.n)
-        z = z.astype(np.float64)
-        self._theta = self._theta + rot + rot_sd * z[0]
-        c, s = np.cos(self._theta), np.sin(self._theta)
-        f = fwd + fwd_sd * z[1]
-        self._P[0] += f * c
-        self._P[1] += f * s
-        if self.roughen:
-            self._P[0] += self.roughen * z[2]
-            self._P[1] += self.roughen * z[3]
-        self._P[2], self._P[3] = c, s
-        self._cls = self._lookup(self._P[0], self._P[1], self._theta)
-
-    def _update_once(self, rr):
-        n, cls = self.n, self._cls
-        alive = cls >= 0
-        inc = np.where(alive, rr[np.maximum(cls, 0)], 0.0)
-        score = self._P[4] + inc if self.carry else inc
-        self._P[4] = score
-        if self.weight == "score":
-            w = score
-        elif self.weight == "square":
-            w = score * score
-        elif self.weight == "exp":
-            w = np.exp((score - (score[alive].max() if alive.any() else 0.0)) / self.tau)
-        else:
-            w = inc
-        cum = np.cumsum(np.where(alive, w, 0.0))
-        u0 = self._draw("uniform", 1)[0]
-        if cum[-1] <= 0.0:
-            cum = np.cumsum(alive.astype(np.float64))
-            if cum[-1] == 0.0:
-                return 0.0
-        total = cum[-1]
-        last = np.searchsorted(cum, total, side="left")
-        u = (u0 + np.arange(n)) * (total / n)
-        idx = np.minimum(np.searchsorted(cum, u, side="right"), last)
-        self._P = self._P[:, idx]
-        self._theta, self._cls = self._theta[idx], cls[idx]
-        return total
-
-    def class_scores(self):
-        out = np.zeros(self.n_classes)
-        alive = self._cls >= 0
-        np.maximum.at(out, self._cls[alive], self._P[4][alive])
-        return out
-
-
-# ---------------------------------------------------------------- measurements
-
-ACTIONS = [(r, f) for r in (0.0, 30.0, -30.0, 90.0, -90.0, 180.0) for f in (0.0, 0.5, 1.0)]
-
-
-def simulated_rr(true_cls, neighbours, rng, p_correct=0.5, true_bonus=3.0,
-                 neighbour_bonus=1.5):
-    """Reciprocal ranks of a simulated classifier: N(0, 1) scores, +``true_bonus`` on the
-    true class, +``neighbour_bonus`` on its spatial neighbours, and +10 on the true class with
-    probability ``p_correct``, else on a neighbour (half the time) or a uniformly random
-    class (so single-view top-1 is about ``p_correct``, and a wrong view still ranks the
-    true class high)."""
-    from egoloc.gcn import reciprocal_ranks
-    k = len(neighbours)
-    s = rng.standard_normal(k)
-    s[neighbours[true_cls]] += neighbour_bonus
-    s[true_cls] += true_bonus
-    if rng.random() < p_correct:
-        best = true_cls
-    elif rng.random() < 0.5 and len(neighbours[true_cls]):
-        best = rng.choice(neighbours[true_cls])
-    else:
-        best = rng.integers(k)
-    s[best] += 10.0
-    return reciprocal_ranks(s)
-
-
-def class_neighbours(places):
-    """Per class, the classes of the same or a 4-adjacent cell within one heading bin."""
-    cen = places.class_centres()
-    nb = places.n_bins
-    b = np.arange(places.n_classes) % nb
-    d = np.abs(cen[:, None, :2] - cen[None, :, :2]).sum(-1)
-    db = np.abs(b[:, None] - b[None, :])
-    near = (d <= places.cell_m * 1.001) & (np.minimum(db, nb - db) <= 1)
-    np.fill_diagonal(near, False)
-    return [np.flatnonzero(row) for row in near]
-
-
-def synthetic_episodes(ws, places, n_episodes, seed, length=4):
-    """Random start, ``length`` views, random ACTIONS between them executed by ``ws.step``
-    with actuation noise; rr from ``simulated_rr``. Returns a list of (odometries, rrs,
-    true final class)."""
-    rng = np.random.default_rng(seed)
-    neighbours = class_neighbours(places)
-    episodes = []
-    while len(episodes) < n_episodes:
-        pose = ws.sample_free_poses(1, rng)[0]
-        odos, rrs, truth = [], [], -1
-        for t in range(length):
-            truth = int(places.classify(pose)[0])
-            if truth < 0:
-                break
-            rrs.append(simulated_rr(truth, neighbours, rng))
-            if t < length - 1:
-                pose, info = ws.step(pose, ACTIONS[rng.integers(len(ACTIONS))], rng)
-                odos.append(info)
-        if truth >= 0 and len(rrs) == length:
-            episodes.append((odos, rrs, truth))
-    return episodes
-
-
-ABLATION_VARIANTS = {
-    "default (score, carry, no roughening)": {},
-    "weight=square": {"weight": "square"},
-    "weight=exp tau=0.25": {"weight": "exp", "tau": 0.25},
-    "weight=exp tau=1": {"weight": "exp", "tau": 1.0},
-    "weight=latest": {"weight": "latest"},
-    "scores reset each view": {"carry": False},
-    "roughen 0.02 m": {"roughen": 0.02},
-    "roughen 0.05 m": {"roughen": 0.05},
-    "motion noise x2": {"motion_noise": (math.radians(2.0), 0.06, 0.02, 0.1)},
-}
-
-
-def ablation(ws_name="ws801", n_episodes=200, seed=0, n_particles=10_000, variants=None):
-    """Final top-1 accuracy of each RRPF variant on the same synthetic 4-view episodes.
-    Returns {variant name: accuracy}; also 'single view' (the simulated classifier alone)."""
-    from egoloc import workspace
-    from egoloc.places import GridPlaces
-    ws = workspace.load(ws_name)
-    places = GridPlaces(ws)
-    episodes = synthetic_episodes(ws, places, n_episodes, seed)
-    out = {"single view": float(np.mean([np.argmax(rrs[-1]) == truth
-                                         for _, rrs, truth in episodes]))}
-    for name, kw in (variants or ABLATION_VARIANTS).items():
-        pf = RRPF(ws, places, n_particles=n_particles, seed=seed, **kw)
-        hits = 0
-        for odos, rrs, truth in episodes:
-            pf.reset()
-            for t, rr in enumerate(rrs):
-                if t:
-                    pf.predict(odos[t - 1])
-                pf.update(rr)
-            hits += pf.top1() == truth
-        out[name] = hits / len(episodes)
-    return out
-
-
-def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
-    """Time full cycles (predict + update + class_scores) after warm-up, Numba kernels and the
-    NumPy peer side by side, on the odometry and rr of synthetic 4-view episodes (each
-    episode starts, untimed, with reset and the first view's update). Returns microseconds
-    per cycle (best and median wall time, median thread CPU time, which excludes time the
-    process spent descheduled on a shared machine), the first cycle's seconds (construction,
-    compile or cache load, one cycle) and the median wall-time ratio numpy / numba."""
-    from egoloc import workspace
-    from egoloc.places import GridPlaces
-    ws = workspace.load(ws_name)
-    places = GridPlaces(ws)
-    episodes = synthetic_episodes(ws, places, 16, seed)
-    out = {"n_particles": n_particles}
-    for name, peer, calls in (("numba", RRPF, n_calls), ("numpy", NumpyRRPF, n_calls // 10)):
-        t0 = time.perf_counter()
-        pf = peer(ws, places, n_particles=n_particles, seed=seed)
-        pf.predict(episodes[0][0][0])
-        pf.update(episodes[0][1][1])
-        pf.class_scores()
-        out[f"{name}_first_cycle_s"] = time.perf_counter() - t0
-        times, cpu = np.empty(max(calls, 1)), np.empty(max(calls, 1))
-        for i in range(len(times)):
-            (odos, rrs, _), t = episodes[(i // 3) % len(episodes)], i % 3 + 1
-            if t == 1:
-                pf.reset()
-                pf.update(rrs[0])
-            t0, c0 = time.perf_counter(), time.thread_time()
-            pf.predict(odos[t - 1])
-            pf.update(rrs[t])
-            pf.class_scores()
-            times[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0
-        out[f"{name}_best_us"] = float(times.min() * 1e6)
-        out[f"{name}_median_us"] = float(np.median(times) * 1e6)
-        out[f"{name}_cpu_median_us"] = float(np.median(cpu) * 1e6)
-    out["numpy_over_numba"] = out["numpy_median_us"] / out["numba_median_us"]
-    return out
+def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
+    """rr[c] = 1 / (rank(c) + 1), rank 0 = highest score, ties by class index; along the
+    last axis, float64."""
+    scores = np.asarray(scores, np.float64)
+    order = np.argsort(-scores, axis=-1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.broadcast_to(np.arange(scores.shape[-1]), order.shape), -1)
+    return 1.0 / (rank + 1.0)

@@ -15,12 +15,20 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from egoloc import LABELS
+from egoloc.labels import LABELS
 
 N_LABELS = len(LABELS)
 N_SIZES = 3
 N_LOCATIONS = 9
 N_FEATURES = N_LABELS * N_SIZES * N_LOCATIONS  # 270
+
+
+def one_hot(features) -> np.ndarray:
+    """(n, 270) float32 one-hot rows of node feature ids (n,)."""
+    features = np.asarray(features, np.int64).reshape(-1)
+    x = np.zeros((features.size, N_FEATURES), np.float32)
+    x[np.arange(features.size), features] = 1.0
+    return x
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,8 +54,7 @@ class EgoMap:
         are added); boxes default to zeros. For tests and synthetic data."""
         features = np.asarray(features, np.int64).reshape(-1)
         n = features.size
-        x = np.zeros((n, N_FEATURES), np.float32)
-        x[np.arange(n), features] = 1.0
+        x = one_hot(features)
         pairs = np.asarray(edges, np.int64).reshape(-1, 2)
         edge_index = np.concatenate([pairs.T, pairs.T[::-1]], axis=1)
         if boxes is None:
@@ -164,9 +171,7 @@ def parse(labels: np.ndarray, min_area: int = 100) -> EgoMap:
     row = 3 * (v0 + v1 + 1) // (2 * H)
     features = lab * (N_SIZES * N_LOCATIONS) + size * N_LOCATIONS + row * 3 + col
 
-    n = len(keep)
-    x = np.zeros((n, N_FEATURES), np.float32)
-    x[np.arange(n), features] = 1.0
+    x = one_hot(features)
     overlap = ((u0[:, None] <= u1[None, :]) & (u0[None, :] <= u1[:, None])
                & (v0[:, None] <= v1[None, :]) & (v0[None, :] <= v1[:, None]))
     np.fill_diagonal(overlap, False)

@@ -10,8 +10,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from egoloc import LABEL_ID, LABELS  # noqa: E402
-from egoloc.workspace.render import LABEL_COLORS, colorize  # noqa: E402
+from egoloc.labels import LABEL_COLORS, LABEL_ID, LABELS  # noqa: E402
+from egoloc.workspace.render import colorize  # noqa: E402
 
 _FLOOR_LIKE = (LABEL_ID["floor"], LABEL_ID["ceiling"])
 

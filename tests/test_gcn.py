@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from egoloc.gcn import (GCN, GCNClassifier, GCNConfig, GCNLayer, collate, reciprocal_ranks,
-                        train_gcn)
+from egoloc.gcn import GCN, GCNClassifier, GCNConfig, GCNLayer, collate, train_gcn
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.scene_graph import EgoMap
 
 

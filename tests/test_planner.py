@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from egoloc.planner import NNQPlanner, benchmark_queries, brute_force_topk, epsilon, state_words
+from egoloc.experiments.lab_planner import benchmark_queries, brute_force_topk
+from egoloc.planner import NNQPlanner, epsilon, state_words
 
 
 def _tied_states(rng, n, n_classes):

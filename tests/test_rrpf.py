@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from egoloc import rrpf
-from egoloc.gcn import reciprocal_ranks
+from egoloc.experiments import lab_rrpf
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.places import GridPlaces
 
 
@@ -138,7 +139,7 @@ def run_episode(ws, places, pf, rng):
     free = []
     for t in range(4):
         if t:
-            pose, info = ws.step(pose, rrpf.ACTIONS[rng.integers(len(rrpf.ACTIONS))], rng)
+            pose, info = ws.step(pose, lab_rrpf.ACTIONS[rng.integers(len(lab_rrpf.ACTIONS))], rng)
             pf.predict(info)
         truth = int(places.classify(pose)[0])
         scores = rng.standard_normal(places.n_classes)
@@ -231,7 +232,7 @@ def test_class_scores_is_max_pool(ws801, places):
 def test_numpy_peer_matches_kernels(ws801, places):
     rng = np.random.default_rng(8)
     filters = [cls(ws801, places, n_particles=3000, seed=9, weight="exp")
-               for cls in (rrpf.RRPF, rrpf.NumpyRRPF)]
+               for cls in (rrpf.RRPF, lab_rrpf.NumpyRRPF)]
     for _ in range(4):
         odo, rr = (rng.uniform(-3, 3), 0.6), reciprocal_ranks(rng.standard_normal(
             places.n_classes))
@@ -247,5 +248,5 @@ def test_numpy_peer_matches_kernels(ws801, places):
 
 
 def test_fusion_beats_single_view():
-    acc = rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
+    acc = lab_rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
     assert acc["default"] >= acc["single view"] + 0.1, acc

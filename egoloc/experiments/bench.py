@@ -92,13 +92,13 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
     trained planner) against its index as it stood after 1 window, half the run and the whole
     run of episodes (rebuilt from the first items; keyed "N episodes"): posting entries one
     Q(s, a) scans, and us per all-actions query (best of ``repeats``, sizes interleaved)."""
-    from egoloc.planner import _words_to_scores
+    from egoloc.experiments.lab_planner import words_to_scores
     n = planner.n_items
     per_episode = n / cfg.n_episodes
     cuts = {f"{e} episodes": e for e in (cfg.window, cfg.n_episodes // 2, cfg.n_episodes)}
     rng = np.random.default_rng(cfg.seed)
     picks = rng.choice(n, min(n_queries, n), replace=False)
-    states = [_words_to_scores(planner._words[i], planner.n_classes) for i in picks]
+    states = [words_to_scores(w, planner.n_classes) for w in planner.item_words(picks)]
     built = {}
     for name, episodes in cuts.items():
         built[name] = planner.first_items(int(round(episodes * per_episode)))
@@ -156,8 +156,10 @@ def components(cfg):
     """Dict of measured component figures."""
     import torch
 
-    from egoloc import planner, rrpf, workspace
-    from egoloc.gcn import GCNClassifier, GCNConfig, collate, reciprocal_ranks
+    from egoloc import workspace
+    from egoloc.experiments import lab_planner, lab_rrpf
+    from egoloc.gcn import GCNClassifier, GCNConfig, collate
+    from egoloc.rrpf import reciprocal_ranks
     from egoloc.histogram import HistogramClassifier
     from egoloc.places import GridPlaces
     from egoloc.scene_graph import parse
@@ -197,34 +199,11 @@ def components(cfg):
     out["histogram_ms_per_view"] = 1e3 * _per_call(hist.scores, maps)
 
     out["noise_quality"] = noise_quality(seed=cfg.seed)
-    out["rrpf"] = rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
-    out["planner"] = planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
-    sk = sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
+    out["rrpf"] = lab_rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
+    out["planner"] = lab_planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
+    sk = lab_planner.sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
     for p in out["planner"]:
         p["sklearn_brute_us"] = sk[p["size"]]
-    return out
-
-
-def sklearn_brute_us(sizes, n_classes=648, n_actions=9, m=8, n_queries=200, seed=0):
-    """Microseconds per 4-NN query of scikit-learn's brute-force NearestNeighbors (cosine,
-    sparse reciprocal-rank vectors) over one action's share of ``size`` stored states drawn
-    like the planner benchmark's."""
-    import scipy.sparse
-    from sklearn.neighbors import NearestNeighbors
-
-    from egoloc.planner import _synthetic_words
-    weights = 1.0 / np.arange(1, m + 1)
-    queries = _synthetic_words(n_queries, n_classes, m, seed + 1)
-    q = scipy.sparse.csr_matrix((np.tile(weights, n_queries), queries.ravel(),
-                                 np.arange(0, queries.size + 1, m)), shape=(n_queries, n_classes))
-    out = {}
-    for size in sizes:
-        words = _synthetic_words(max(size // n_actions, 4), n_classes, m, seed)
-        x = scipy.sparse.csr_matrix((np.tile(weights, len(words)), words.ravel(),
-                                     np.arange(0, words.size + 1, m)), shape=(len(words), n_classes))
-        nn = NearestNeighbors(n_neighbors=4, algorithm="brute", metric="cosine").fit(x)
-        nn.kneighbors(q[:1])
-        out[size] = 1e6 * _per_call(lambda i: nn.kneighbors(q[i:i + 1]), range(n_queries), 1)
     return out
 
 

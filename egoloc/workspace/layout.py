@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from egoloc import LABEL_ID
+from egoloc.labels import LABEL_ID
 
 WALL, FLOOR, CEIL = LABEL_ID["wall"], LABEL_ID["floor"], LABEL_ID["ceiling"]
 BED, DOOR, TABLE, SOFA = LABEL_ID["bed"], LABEL_ID["door"], LABEL_ID["table"], LABEL_ID["sofa"]

@@ -91,6 +91,14 @@ class MotionNoise:
                 raise ValueError(f"MotionNoise.{name} must be >= 0, got {getattr(self, name)}")
 
 
+def noise_sd(noise, rot, fwd):
+    """(rotation sd, drive sd) of one motion: rot_abs + rot_rel * |rot|, and fwd_abs +
+    fwd_rel * |fwd| (0 without a drive); ``noise`` = (rot_abs, rot_rel, fwd_abs, fwd_rel) in
+    the units of ``rot`` and ``fwd``. Shared by the actuation (degrees) and the filter (rad)."""
+    rot_abs, rot_rel, fwd_abs, fwd_rel = noise
+    return rot_abs + rot_rel * abs(rot), (fwd_abs + fwd_rel * abs(fwd)) if fwd != 0.0 else 0.0
+
+
 def wrap_angle(theta):
     """Angle(s) wrapped into [0, 2 pi)."""
     return np.mod(theta, 2 * np.pi)

@@ -19,7 +19,7 @@ import functools
 import cv2
 import numpy as np
 
-from egoloc import LABEL_ID, LABELS
+from egoloc.labels import LABEL_ID, LABELS
 from egoloc.scene_graph import label_regions
 
 _L = LABEL_ID

@@ -3,7 +3,7 @@
 The boxes are vertical prisms, so each image column is one 2-D ray in the floor plane: the
 boxes it crosses are found once per column, sorted by entry distance, cut at the first
 floor-to-ceiling box (nothing behind it can be seen), and every pixel of the column then takes
-the label of the first box its 3-D ray enters. Camera conventions are those of DESIGN.md.
+the label of the first box its 3-D ray enters. Camera conventions: docs/design/workspace.md.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from egoloc import LABELS
+from egoloc.labels import LABEL_COLORS
 
 
 @dataclass(frozen=True)
@@ -201,22 +201,6 @@ def render_views(boxes, poses, width, height, focal, eye_z, occ_z0, occ_z1):
         render_view(boxes, poses[i, 0], poses[i, 1], poses[i, 2], width, height, focal,
                     eye_z, occ_z0, occ_z1, labels[i], ids[i], no_depth, False)
     return labels, ids
-
-
-# One colour per label (RGB, 0-255), in LABELS order.
-LABEL_COLORS = np.array([
-    (200, 200, 190),   # wall
-    (140, 110, 80),    # floor
-    (235, 235, 245),   # ceiling
-    (60, 120, 220),    # bed
-    (150, 60, 30),     # door
-    (230, 170, 40),    # table
-    (200, 50, 140),    # sofa
-    (40, 200, 200),    # refrigerator
-    (20, 20, 20),      # tv
-    (110, 170, 90),    # other
-], dtype=np.uint8)
-assert len(LABEL_COLORS) == len(LABELS)
 
 
 def colorize(labels):

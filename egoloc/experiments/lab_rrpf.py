@@ -1,0 +1,221 @@
+"""The RRPF's lab: a plain NumPy peer, synthetic episodes, the ablation and the benchmark.
+
+``NumpyRRPF`` is the filter in vectorised NumPy fed the same pre-drawn numbers as the Numba
+kernels (a cross-check and the benchmark's peer); ``synthetic_episodes`` drive a simulated
+classifier through random ``ACTIONS``; ``ablation`` and ``benchmark_update`` produce the
+figures of docs/design/rrpf.md.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from egoloc.rrpf import RRPF, read_odometry, reciprocal_ranks
+from egoloc.workspace.motion import noise_sd
+
+
+class NumpyRRPF(RRPF):
+    """The same filter in plain vectorised NumPy: heading kept as an angle (np.cos/np.sin),
+    np.searchsorted systematic resampling, np.maximum.at pooling. Same pools, same numbers:
+    the peer for benchmarks and a cross-check of the kernels."""
+
+    def reset(self, rng=None):
+        super().reset(rng)
+        self._theta = np.arctan2(self._particles[3], self._particles[2])
+
+    def _lookup(self, x, y, theta):
+        table, (x0, y0, inv_res, nx, ny) = self.geometry.table, self.geometry.grid
+        fx, fy = (x - x0) * inv_res, (y - y0) * inv_res
+        inside = (fx >= 0) & (fx < nx) & (fy >= 0) & (fy < ny)
+        k = np.full(len(x), -1, np.int32)
+        k[inside] = table[fy[inside].astype(np.int64) * nx + fx[inside].astype(np.int64)]
+        b = np.minimum((np.mod(theta, 2 * np.pi) / self.places.bin_rad).astype(np.int64),
+                       self.places.n_bins - 1)
+        return np.where(k >= 0, k + b, -1).astype(np.int32)
+
+    def predict(self, odometry):
+        rot, fwd = read_odometry(odometry)
+        rot_sd, fwd_sd = noise_sd(self.motion_noise, rot, fwd)
+        z = self._draw("normal", (4 if self.roughen else 2) * self.n).reshape(-1, self.n)
+        z = z.astype(np.float64)
+        self._theta = self._theta + rot + rot_sd * z[0]
+        c, s = np.cos(self._theta), np.sin(self._theta)
+        f = fwd + fwd_sd * z[1]
+        self._particles[0] += f * c
+        self._particles[1] += f * s
+        if self.roughen:
+            self._particles[0] += self.roughen * z[2]
+            self._particles[1] += self.roughen * z[3]
+        self._particles[2], self._particles[3] = c, s
+        self._cls = self._lookup(self._particles[0], self._particles[1], self._theta)
+
+    def _update_once(self, rr):
+        n, cls = self.n, self._cls
+        alive = cls >= 0
+        inc = np.where(alive, rr[np.maximum(cls, 0)], 0.0)
+        score = self._particles[4] + inc if self.carry else inc
+        self._particles[4] = score
+        if self.weight == "score":
+            w = score
+        elif self.weight == "square":
+            w = score * score
+        elif self.weight == "exp":
+            w = np.exp((score - (score[alive].max() if alive.any() else 0.0)) / self.tau)
+        else:
+            w = inc
+        cum = np.cumsum(np.where(alive, w, 0.0))
+        u0 = self._draw("uniform", 1)[0]
+        if cum[-1] <= 0.0:
+            cum = np.cumsum(alive.astype(np.float64))
+            if cum[-1] == 0.0:
+                return 0.0
+        total = cum[-1]
+        last = np.searchsorted(cum, total, side="left")
+        u = (u0 + np.arange(n)) * (total / n)
+        idx = np.minimum(np.searchsorted(cum, u, side="right"), last)
+        self._particles = self._particles[:, idx]
+        self._theta, self._cls = self._theta[idx], cls[idx]
+        return total
+
+    def class_scores(self):
+        out = np.zeros(self.n_classes)
+        alive = self._cls >= 0
+        np.maximum.at(out, self._cls[alive], self._particles[4][alive])
+        return out
+
+
+
+ACTIONS = [(r, f) for r in (0.0, 30.0, -30.0, 90.0, -90.0, 180.0) for f in (0.0, 0.5, 1.0)]
+
+
+def simulated_rr(true_cls, neighbours, rng, p_correct=0.5, true_bonus=3.0,
+                 neighbour_bonus=1.5):
+    """Reciprocal ranks of a simulated classifier: N(0, 1) scores, +``true_bonus`` on the
+    true class, +``neighbour_bonus`` on its spatial neighbours, and +10 on the true class with
+    probability ``p_correct``, else on a neighbour (half the time) or a uniformly random
+    class (so single-view top-1 is about ``p_correct``, and a wrong view still ranks the
+    true class high)."""
+    k = len(neighbours)
+    s = rng.standard_normal(k)
+    s[neighbours[true_cls]] += neighbour_bonus
+    s[true_cls] += true_bonus
+    if rng.random() < p_correct:
+        best = true_cls
+    elif rng.random() < 0.5 and len(neighbours[true_cls]):
+        best = rng.choice(neighbours[true_cls])
+    else:
+        best = rng.integers(k)
+    s[best] += 10.0
+    return reciprocal_ranks(s)
+
+
+def class_neighbours(places):
+    """Per class, the classes of the same or a 4-adjacent cell within one heading bin."""
+    cen = places.class_centres()
+    nb = places.n_bins
+    b = np.arange(places.n_classes) % nb
+    d = np.abs(cen[:, None, :2] - cen[None, :, :2]).sum(-1)
+    db = np.abs(b[:, None] - b[None, :])
+    near = (d <= places.cell_m * 1.001) & (np.minimum(db, nb - db) <= 1)
+    np.fill_diagonal(near, False)
+    return [np.flatnonzero(row) for row in near]
+
+
+def synthetic_episodes(ws, places, n_episodes, seed, length=4):
+    """Random start, ``length`` views, random ACTIONS between them executed by ``ws.step``
+    with actuation noise; rr from ``simulated_rr``. Returns a list of (odometries, rrs,
+    true final class)."""
+    rng = np.random.default_rng(seed)
+    neighbours = class_neighbours(places)
+    episodes = []
+    while len(episodes) < n_episodes:
+        pose = ws.sample_free_poses(1, rng)[0]
+        odos, rrs, truth = [], [], -1
+        for t in range(length):
+            truth = int(places.classify(pose)[0])
+            if truth < 0:
+                break
+            rrs.append(simulated_rr(truth, neighbours, rng))
+            if t < length - 1:
+                pose, info = ws.step(pose, ACTIONS[rng.integers(len(ACTIONS))], rng)
+                odos.append(info)
+        if truth >= 0 and len(rrs) == length:
+            episodes.append((odos, rrs, truth))
+    return episodes
+
+
+ABLATION_VARIANTS = {
+    "default (score, carry, no roughening)": {},
+    "weight=square": {"weight": "square"},
+    "weight=exp tau=0.25": {"weight": "exp", "tau": 0.25},
+    "weight=exp tau=1": {"weight": "exp", "tau": 1.0},
+    "weight=latest": {"weight": "latest"},
+    "scores reset each view": {"carry": False},
+    "roughen 0.02 m": {"roughen": 0.02},
+    "roughen 0.05 m": {"roughen": 0.05},
+    "motion noise x2": {"motion_noise": (math.radians(2.0), 0.06, 0.02, 0.1)},
+}
+
+
+def ablation(ws_name="ws801", n_episodes=200, seed=0, n_particles=10_000, variants=None):
+    """Final top-1 accuracy of each RRPF variant on the same synthetic 4-view episodes.
+    Returns {variant name: accuracy}; also 'single view' (the simulated classifier alone)."""
+    from egoloc import workspace
+    from egoloc.places import GridPlaces
+    ws = workspace.load(ws_name)
+    places = GridPlaces(ws)
+    episodes = synthetic_episodes(ws, places, n_episodes, seed)
+    out = {"single view": float(np.mean([np.argmax(rrs[-1]) == truth
+                                         for _, rrs, truth in episodes]))}
+    for name, kw in (variants or ABLATION_VARIANTS).items():
+        pf = RRPF(ws, places, n_particles=n_particles, seed=seed, **kw)
+        hits = 0
+        for odos, rrs, truth in episodes:
+            pf.reset()
+            for t, rr in enumerate(rrs):
+                if t:
+                    pf.predict(odos[t - 1])
+                pf.update(rr)
+            hits += pf.top1() == truth
+        out[name] = hits / len(episodes)
+    return out
+
+
+def benchmark_update(n_particles=10_000, n_calls=1000, seed=0, ws_name="ws801"):
+    """Time full cycles (predict + update + class_scores) after warm-up, Numba kernels and the
+    NumPy peer side by side, on the odometry and rr of synthetic 4-view episodes (each
+    episode starts, untimed, with reset and the first view's update). Returns microseconds
+    per cycle (best and median wall time, median thread CPU time, which excludes time the
+    process spent descheduled on a shared machine), the first cycle's seconds (construction,
+    compile or cache load, one cycle) and the median wall-time ratio numpy / numba."""
+    from egoloc import workspace
+    from egoloc.places import GridPlaces
+    ws = workspace.load(ws_name)
+    places = GridPlaces(ws)
+    episodes = synthetic_episodes(ws, places, 16, seed)
+    out = {"n_particles": n_particles}
+    for name, peer, calls in (("numba", RRPF, n_calls), ("numpy", NumpyRRPF, n_calls // 10)):
+        t0 = time.perf_counter()
+        pf = peer(ws, places, n_particles=n_particles, seed=seed)
+        pf.predict(episodes[0][0][0])
+        pf.update(episodes[0][1][1])
+        pf.class_scores()
+        out[f"{name}_first_cycle_s"] = time.perf_counter() - t0
+        times, cpu = np.empty(max(calls, 1)), np.empty(max(calls, 1))
+        for i in range(len(times)):
+            (odos, rrs, _), t = episodes[(i // 3) % len(episodes)], i % 3 + 1
+            if t == 1:
+                pf.reset()
+                pf.update(rrs[0])
+            t0, c0 = time.perf_counter(), time.thread_time()
+            pf.predict(odos[t - 1])
+            pf.update(rrs[t])
+            pf.class_scores()
+            times[i], cpu[i] = time.perf_counter() - t0, time.thread_time() - c0
+        out[f"{name}_best_us"] = float(times.min() * 1e6)
+        out[f"{name}_median_us"] = float(np.median(times) * 1e6)
+        out[f"{name}_cpu_median_us"] = float(np.median(cpu) * 1e6)
+    out["numpy_over_numba"] = out["numpy_median_us"] / out["numba_median_us"]
+    return out

@@ -1,0 +1,121 @@
+"""``Workspace``: a box world with a camera and a disc robot (render, move, free space)."""
+from __future__ import annotations
+
+from dataclasses import astuple
+
+import numpy as np
+
+from egoloc.workspace.layout import CEILING_Z, FLOOR, CEIL
+from egoloc.workspace.motion import (FLAT_M, ROBOT_HEIGHT, ROBOT_RADIUS, STEP_M, MotionNoise, drive,
+                                     free_raster, noise_sd, point_free, points_free, wrap_angle)
+from egoloc.workspace.render import Camera, render_view, render_views, shade
+
+RASTER_M = 0.05   # m, resolution of the free-space raster
+# Bump when the apartments, the renderer or the noise model change what a pose looks like:
+# datasets carry it in their file name, so stale ones are never reused.
+SIM_VERSION = 2
+
+
+class Workspace:
+    """A closed box world with a camera and a disc robot.
+
+    boxes: (n, 7) float64 rows (x0, y0, z0, x1, y1, z1, label), metres.
+    """
+
+    def __init__(self, boxes, name="custom", rooms=(), camera=Camera(),
+                 motion_noise=MotionNoise()):
+        self.boxes = np.ascontiguousarray(boxes, dtype=np.float64)
+        if self.boxes.ndim != 2 or self.boxes.shape[1] != 7:
+            raise ValueError(f"boxes must be (n, 7), got {self.boxes.shape}")
+        self.name = name
+        self.rooms = list(rooms)
+        self.camera = camera
+        self.motion_noise = motion_noise
+        lab = self.boxes[:, 6]
+        self.floors = np.ascontiguousarray(self.boxes[lab == FLOOR][:, [0, 1, 3, 4]])
+        blocking = ((lab != FLOOR) & (lab != CEIL) & (self.boxes[:, 2] < ROBOT_HEIGHT)
+                    & (self.boxes[:, 5] > FLAT_M))
+        self.obstacles = np.ascontiguousarray(self.boxes[blocking][:, [0, 1, 3, 4]])
+        self.extent = (self.boxes[:, 0].min(), self.boxes[:, 1].min(),
+                       self.boxes[:, 3].max(), self.boxes[:, 4].max())
+        x0, y0, x1, y1 = self.extent
+        self.raster_origin = (x0, y0)
+        self.raster_res = RASTER_M
+        self.free_map = free_raster(x0, y0, int(np.ceil((x1 - x0) / RASTER_M)),
+                                    int(np.ceil((y1 - y0) / RASTER_M)), RASTER_M,
+                                    self.floors, self.obstacles, ROBOT_RADIUS)
+        self._occ_z = (0.0, CEILING_Z)
+
+    def __repr__(self):
+        return f"Workspace({self.name!r}, {len(self.boxes)} boxes, extent={self.extent})"
+
+    def is_free(self, x, y):
+        """Robot centre free (exact test against the boxes); scalar or array input."""
+        if np.ndim(x) == 0:
+            return bool(point_free(float(x), float(y), self.floors, self.obstacles, ROBOT_RADIUS))
+        xs = np.ascontiguousarray(x, dtype=np.float64).ravel()
+        ys = np.ascontiguousarray(y, dtype=np.float64).ravel()
+        return points_free(xs, ys, self.floors, self.obstacles, ROBOT_RADIUS).reshape(np.shape(x))
+
+    def sample_free_poses(self, n, rng, batch=1024):
+        """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi).
+        Draws fixed-size batches, so the first k poses are the same for every n >= k."""
+        x0, y0, x1, y1 = self.extent
+        parts, have = [], 0
+        while have < n:
+            xy = rng.uniform((x0, y0), (x1, y1), size=(batch, 2))
+            th = rng.uniform(0, 2 * np.pi, size=batch)
+            ok = self.is_free(xy[:, 0], xy[:, 1])
+            parts.append(np.column_stack([xy[ok], th[ok]]))
+            have += int(ok.sum())
+        return np.vstack(parts)[:n] if parts else np.empty((0, 3))
+
+    def _render(self, x, y, theta, want_depth):
+        cam = self.camera
+        labels = np.empty((cam.height, cam.width), np.uint8)
+        ids = np.empty((cam.height, cam.width), np.int32)
+        depth = np.empty((cam.height, cam.width) if want_depth else (1, 1), np.float32)
+        render_view(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
+                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, ids, depth,
+                    want_depth)
+        return labels, ids, depth
+
+    def render(self, x, y, theta):
+        """Clean semantic view (H, W) uint8 of the pose; theta in radians."""
+        return self._render(x, y, theta, False)[0]
+
+    def render_with_ids(self, x, y, theta):
+        """Clean labels (H, W) uint8 and the index of the box seen at each pixel (int32)."""
+        return self._render(x, y, theta, False)[:2]
+
+    def render_many(self, poses, with_ids=False):
+        """Clean views (n, H, W) uint8 of (n, 3) poses rendered in parallel (and box ids)."""
+        cam = self.camera
+        poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
+        labels, ids = render_views(self.boxes, poses, cam.width, cam.height, cam.focal,
+                                   cam.eye_z, self._occ_z[0], self._occ_z[1])
+        return (labels, ids) if with_ids else labels
+
+    def render_rgb(self, x, y, theta):
+        """Picture for people (H, W, 3) uint8: label colours shaded by distance."""
+        labels, _, depth = self._render(x, y, theta, True)
+        return shade(labels, depth)
+
+    def step(self, pose, action, rng=None):
+        """Execute action (r deg, f m) from pose (x, y, theta) with actuation noise from ``rng``
+        (none when rng is None). Returns (new_pose, info) where info holds the executed
+        'rotation' (rad) and 'forward' (m) for the particle filter, and 'collided'."""
+        r_deg, f_m = float(action[0]), float(action[1])
+        if f_m < 0:
+            raise ValueError(f"forward distance must be >= 0 m, got {f_m}")
+        if rng is not None:
+            rot_sd, fwd_sd = noise_sd(astuple(self.motion_noise), r_deg, f_m)
+            r_deg += rng.normal(0.0, rot_sd)
+            if f_m > 0:
+                f_m = max(0.0, f_m + rng.normal(0.0, fwd_sd))
+        theta = float(wrap_angle(pose[2] + np.radians(r_deg)))
+        x, y, done = drive(float(pose[0]), float(pose[1]), theta, f_m, self.floors,
+                           self.obstacles, ROBOT_RADIUS, STEP_M)
+        info = {"rotation": float(np.radians(r_deg)), "forward": float(done),
+                "collided": bool(done < f_m - 1e-9)}
+        return np.array([x, y, theta]), info
