@@ -13,10 +13,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
+from egoloc.fileio import atomic
 from egoloc.scene_graph import N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse
 
 FORMAT_VERSION = 1
 SPLITS = ("train", "test")
+CLASSES = ("grid", "kmeans")   # place partitions: GridPlaces, KMeansPlaces
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,7 @@ class DatasetConfig:
     noise_level: float = 1.0     # segmentation noise (1 = calibrated PSPNet-like)
 
     def __post_init__(self):
-        if self.classes not in ("grid", "kmeans"):
+        if self.classes not in CLASSES:
             raise ValueError(f"classes must be 'grid' or 'kmeans', got {self.classes!r}")
         if self.n_train < 1 or self.n_test < 1:
             raise ValueError(f"need at least one train and one test view, got "
@@ -64,7 +66,7 @@ class Dataset:
     test: Split
 
 
-class DatasetError(Exception):
+class DatasetError(ValueError):
     """A dataset file that is truncated, foreign, or from another format version."""
 
 
@@ -157,10 +159,8 @@ def save(ds, path):
         arrays[f"{name}_y"] = split.y
         for k, v in _pack(split.maps).items():
             arrays[f"{name}_{k}"] = v
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic(path, ".npz") as tmp:
+        np.savez(tmp, **arrays)
 
 
 def load(path, ws=None):
@@ -212,3 +212,16 @@ def get(config, root="data", progress=True):
     ds = build(config, progress=progress)
     save(ds, path)
     return ds
+
+
+def main(config, root="data"):
+    """``egoloc dataset``: get the dataset; one line on what was reused or written."""
+    from egoloc import workspace
+    workspace.load(config.workspace)            # an unknown name fails before any work
+    path = path_for(config, root)
+    reused = os.path.exists(path)
+    ds = get(config, root=root)
+    nodes = np.mean([m.n_nodes for m in ds.train.maps])
+    return (f"{'reused' if reused else 'wrote'} {path}: {len(ds.train)} train / {len(ds.test)} "
+            f"test views, {ds.places.n_classes} {config.classes} classes, {nodes:.1f} nodes "
+            f"per map")

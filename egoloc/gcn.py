@@ -31,8 +31,7 @@ class GCNConfig:
     lr: float = 0.001
     seed: int = 0
     # "mean" (DGL's mean_nodes) or "sum+mean" (concatenated; keeps the node count). The paper
-    # leaves it open; on ws801 (648 classes, 12k noisy views) sum+mean doubles top-1 after the
-    # paper's 5 epochs (0.034-0.042 -> 0.072-0.079) and matches mean once both converge.
+    # leaves it open; why sum+mean: docs/design/classifiers.md.
     readout: str = "sum+mean"
 
 

@@ -6,9 +6,8 @@ Nodes are the connected part regions (8-connectivity) of each label, regions und
 bounding boxes overlap.
 
 Connected components come from a Numba run-length union-find rather than
-``cv2.connectedComponentsWithStats``: the two give the same regions (tested), but OpenCV's
-statistics pass alone costs ~0.4 ms per label on these CPUs, which misses the 2,000 parses/s
-budget several times over.
+``cv2.connectedComponentsWithStats``: the two give the same regions (tested), and the union-find
+meets the parse-rate budget that OpenCV's statistics pass misses (docs/design/scene_graph.md).
 """
 from dataclasses import dataclass
 

@@ -4,7 +4,8 @@ import os
 
 import numpy as np
 
-from egoloc.experiments import longterm, train
+from egoloc import classifiers
+from egoloc.experiments import longterm
 from egoloc.histogram import HistogramClassifier
 from egoloc.places import GridPlaces
 from egoloc.scene_graph import parse
@@ -19,7 +20,7 @@ def test_walk_metrics_add_up(presets, tmp_path):
     noise, rng = SegmentationNoise(), np.random.default_rng(1)
     clf = HistogramClassifier(places.n_classes).fit(
         [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
-    path = train.model_path("ws806", "histogram", root=str(tmp_path / "train"))
+    path = classifiers.model_path("ws806", "histogram", root=str(tmp_path / "train"))
     os.makedirs(os.path.dirname(path))
     clf.save(path)
     cfg = longterm.LongtermConfig("ws806", "histogram", n_train_episodes=30, n_eval_episodes=12,

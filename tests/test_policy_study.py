@@ -1,6 +1,7 @@
 import numpy as np
 
-from egoloc.experiments.policy_study import BlindPlanner, FixedAction, mcnemar_p, policies, StudyConfig
+from egoloc.experiments.common import mcnemar_p
+from egoloc.experiments.policy_study import BlindPlanner, FixedAction, StudyConfig, policies
 from egoloc.planner import NNQPlanner
 
 

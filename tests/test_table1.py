@@ -3,15 +3,15 @@ import math
 import numpy as np
 import pytest
 
-from egoloc.experiments import table1
+from egoloc.experiments import common, table1
 
 
 def test_wilson_interval_matches_textbook_values():
-    lo, hi = table1.wilson(50, 100)
+    lo, hi = common.wilson(50, 100)
     assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
-    lo, hi = table1.wilson(0, 20)
+    lo, hi = common.wilson(0, 20)
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.1611, abs=1e-4)
-    assert all(math.isnan(v) for v in table1.wilson(0, 0))
+    assert all(math.isnan(v) for v in common.wilson(0, 0))
 
 
 def test_summary_and_table_are_rebuilt_from_episode_rows():
@@ -30,7 +30,7 @@ def test_summary_and_table_are_rebuilt_from_episode_rows():
 def test_test_episodes_share_start_poses_whatever_their_number(ws801):
     cfg = table1.Table1Config()
     start, rng = table1.test_episode(ws801, cfg, 7)
-    all_starts = table1.start_poses(ws801, 50, cfg.seed, 1)
+    all_starts = common.start_poses(ws801, 50, cfg.seed, "test_starts")
     np.testing.assert_array_equal(start, all_starts[7])
     assert rng.random() == np.random.default_rng([cfg.seed, 30, 7]).random()
 

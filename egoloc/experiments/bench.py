@@ -15,7 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from egoloc.experiments import write_csv, write_json, write_text
+from egoloc.experiments.common import (make_robot, start_poses, stream, write_csv, write_json,
+                                       write_text)
 
 
 ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")
@@ -39,11 +40,12 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     from tqdm import tqdm
 
     from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments import make_robot
+    from egoloc.experiments import train
+    train.ensure(cfg.workspace, "gcn", cfg.seed, runs_root)    # a fresh clone trains first
     robot = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 10_000, seed=cfg.seed,
-                       runs_root=runs_root, train_missing=True)   # a fresh clone trains first
+                       runs_root=runs_root)
     ws = robot.ws
-    starts = ws.sample_free_poses(cfg.n_episodes + 1, np.random.default_rng([cfg.seed, 50]))
+    starts = start_poses(ws, cfg.n_episodes + 1, cfg.seed, "bench_starts")
     t0 = time.perf_counter()
     warm = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 100, seed=cfg.seed,
                       runs_root=runs_root)
@@ -53,7 +55,7 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     parts = SIM_PARTS + ROBOT_PARTS
     rows = []
     for i in tqdm(range(cfg.n_episodes), desc="bench: planner training", disable=not progress):
-        res = robot.episode(starts[i], "active", np.random.default_rng([cfg.seed, 51, i]), i,
+        res = robot.episode(starts[i], "active", stream(cfg.seed, "bench_episode", i), i,
                             learn=True)
         for t, c in enumerate(res.cycles):
             rows.append([i, t] + [c.times.get(p, 0.0) * 1e3 for p in parts])
@@ -302,5 +304,6 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     return md
 
 
-def main(argv=None):
-    print(run())
+def main():
+    """``egoloc bench``: the whole benchmark; returns summary.md's text."""
+    return run()

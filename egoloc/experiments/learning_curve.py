@@ -6,9 +6,10 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from egoloc import dataset
-from egoloc.experiments import write_json, write_text
-from egoloc.experiments.train import CLASSIFIERS, TrainConfig, fit, topk_accuracy
+from egoloc import classifiers, dataset
+from egoloc.classifiers import NAMES as CLASSIFIERS
+from egoloc.experiments.common import topk_accuracy, write_json, write_text
+from egoloc.experiments.train import TrainConfig
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,8 @@ def run(config=CurveConfig(), out="runs/learning_curve", data_root="data", progr
             sub = dataset.Split(big.train.poses[:n], big.train.y[:n], big.train.maps[:n])
             for clf_name in CLASSIFIERS:
                 cfg = replace(TrainConfig(ws, clf_name, n_train=n), seed=config.seed)
-                clf = fit(cfg, sub, big.places.n_classes, progress=False)
+                clf = classifiers.fit(clf_name, sub.maps, sub.y, big.places.n_classes,
+                                      cfg.seed, False, **cfg.gcn_params())
                 acc = topk_accuracy(clf.scores_batch(big.test.maps), big.test.y)
                 rows.append({"workspace": ws, "classifier": clf_name, "n_train": n,
                              "top1": acc[1], "top5": acc[5]})

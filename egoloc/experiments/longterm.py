@@ -21,7 +21,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from egoloc.experiments import write_csv, write_json
+from egoloc.experiments import train
+from egoloc.experiments.common import make_robot, stream, write_csv, write_json
 
 PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
 
@@ -55,14 +56,13 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     ``default_out(cfg)``)."""
     from egoloc import viz
     from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
-    from egoloc.experiments import make_robot
 
     out = out or default_out(cfg)
+    train.ensure(cfg.workspace, cfg.classifier, cfg.seed, runs_root)   # a fresh clone trains
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
-                       cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick,
-                       train_missing=True)        # a fresh clone trains the classifier first
+                       cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
     ws, places = robot.ws, robot.places
-    rng = np.random.default_rng([cfg.seed, 40])
+    rng = stream(cfg.seed, "longterm")
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)
     seen = []                                  # training viewpoints (x, y, theta)
@@ -96,7 +96,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
         path += [c.pose[:2] for c in res.cycles[1:]]
         pose = res.cycles[-1].pose
     wall = time.perf_counter() - t0
-    train = [r for r in rows if r["phase"] == "train"]
+    trained = [r for r in rows if r["phase"] == "train"]
     ev = [r for r in rows if r["phase"] == "eval"]
     pct = lambda rs: 100.0 * float(np.mean([r["success"] for r in rs])) if rs else None
     metrics = {
@@ -105,8 +105,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
         "top1_not_visited": pct([r for r in ev if r["start_visited"] == 0]),
         "n_eval_visited": sum(r["start_visited"] == 1 for r in ev),
         "n_eval_not_visited": sum(r["start_visited"] == 0 for r in ev),
-        "distance_m": float(sum(r["distance_m"] for r in train)),
-        "train_top1_last_1000": pct(train[-1000:]),
+        "distance_m": float(sum(r["distance_m"] for r in trained)),
+        "train_top1_last_1000": pct(trained[-1000:]),
         "collisions_per_episode": float(np.mean([r["collisions"] for r in rows])),
         "stuck_per_episode": float(np.mean([r["stuck"] for r in rows])),
         "stuck_escapes": int(sum(r["stuck_escapes"] for r in rows)),
@@ -123,6 +123,18 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     write_csv(os.path.join(out, "episodes.csv"), rows)
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
     return metrics
+
+
+def main(cfg, runs_root="runs/train"):
+    """``egoloc longterm``: ``run``, then one line of its figures beside the paper's."""
+    m, p = run(cfg, runs_root=runs_root), PAPER
+    f = lambda v: "n/a" if v is None else f"{v:.1f}"
+    return (f"{cfg.workspace} long-term walk: top-1 {f(m['top1'])} (paper {p['top1']}), visited "
+            f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
+            f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}) "
+            f"[by class: visited {f(m['top1_class_visited'])}, not visited "
+            f"{f(m['top1_class_not_visited'])}], distance {m['distance_m']:.1f} m "
+            f"(paper {p['distance_m']}) -> {default_out(cfg)}/")
 
 
 def _experienced(pose, seen, tree, cfg):

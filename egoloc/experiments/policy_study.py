@@ -1,9 +1,9 @@
 """Why the planner helps the GCN but not the histogram (Table 1): a study on validation
 episodes, written to ``runs/policy_study/WS/``.
 
-Validation episodes draw start poses from stream 2 and noise from rng ``[seed, 60, i]``, apart
-from Table 1's training (stream 0) and test (stream 1) episodes, so nothing here is tuned on
-the test set. For one workspace and each classifier, every policy runs the same validation
+Validation episodes draw start poses and noise from their own random streams
+(``val_starts``, ``val_episode`` in ``common.STREAMS``), apart from Table 1's training and test
+episodes, so nothing here is tuned on the test set. For one workspace and each classifier, every policy runs the same validation
 episodes:
 
 - ``single`` and ``passive`` (random actions), as in Table 1;
@@ -27,13 +27,17 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
-from egoloc.experiments import make_robot, write_json, write_text
+from egoloc.classifiers import NAMES as CLASSIFIERS
+from egoloc.episode import TABLE1_ACTIONS
+from egoloc.experiments.common import (init_worker, make_robot, mcnemar_p, planner_path,
+                                       start_poses, stream, wilson, write_json, write_text)
+from egoloc.planner import NNQPlanner
 
 
 @dataclass(frozen=True)
 class StudyConfig:
     workspace: str = "ws806"
-    classifiers: tuple = ("gcn", "histogram")
+    classifiers: tuple = CLASSIFIERS
     n_val_episodes: int = 1_000
     n_train_episodes: int = 10_000     # Table 1's, for the retrained planners
     m_values: tuple = (4, 16)          # state words of retrained planners (Table 1: 8)
@@ -86,11 +90,12 @@ class GapRecorder:
         return self.planner.act(scores, episode, greedy)
 
 
-def _run(robot, mode, starts, seed, stream, learn=False):
-    """Successes (n,) bool and the actions taken (n * (L - 1),) of episodes from ``starts``."""
+def _run(robot, mode, starts, seed, name, learn=False):
+    """Successes (n,) bool and the actions taken (n * (L - 1),) of episodes from ``starts``,
+    episode i on random stream (``name``, i)."""
     success, actions = [], []
     for i, pose in enumerate(starts):
-        res = robot.episode(pose, mode, np.random.default_rng([seed, stream, i]), i, learn=learn)
+        res = robot.episode(pose, mode, stream(seed, name, i), i, learn=learn)
         success.append(res.success)
         actions += [c.action for c in res.cycles[:-1]]
     return np.array(success, bool), np.array(actions, int)
@@ -98,9 +103,6 @@ def _run(robot, mode, starts, seed, stream, learn=False):
 
 def _job(cfg, clf_name, policy, runs_root, table1_dir):
     """Validation results of one (classifier, policy); retrains the planner when asked."""
-    from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments.table1 import planner_path, start_poses
-    from egoloc.planner import NNQPlanner
     robot = make_robot(cfg.workspace, clf_name, TABLE1_ACTIONS, seed=cfg.seed,
                        runs_root=runs_root)
     n_actions, n_classes = len(TABLE1_ACTIONS), robot.places.n_classes
@@ -115,27 +117,20 @@ def _job(cfg, clf_name, policy, runs_root, table1_dir):
         kw = {"m": 1} if policy == "blind" else {RETRAINED[policy[0]]: int(policy[2:])}
         fresh = NNQPlanner(n_actions, n_classes, seed=cfg.seed, **kw)
         robot.planner = BlindPlanner(fresh) if policy == "blind" else fresh
-        _run(robot, "active", start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, 0),
-             cfg.seed, 20, learn=True)
+        _run(robot, "active", start_poses(robot.ws, cfg.n_train_episodes, cfg.seed,
+                                          "train_starts"), cfg.seed, "train_episode", learn=True)
     recorder = None
     if mode == "active" and hasattr(robot.planner, "q_values"):
         robot.planner = recorder = GapRecorder(robot.planner)
-    success, actions = _run(robot, mode, start_poses(robot.ws, cfg.n_val_episodes, cfg.seed, 2),
-                            cfg.seed, 60)
+    success, actions = _run(robot, mode, start_poses(robot.ws, cfg.n_val_episodes, cfg.seed,
+                                                     "val_starts"), cfg.seed, "val_episode")
     return {"classifier": clf_name, "policy": policy, "success": success.tolist(),
             "action_counts": np.bincount(actions[actions >= 0], minlength=n_actions).tolist(),
             "mean_q_gap": float(np.mean(recorder.gaps)) if recorder else None}
 
 
-def mcnemar_p(a, b):
-    """Exact two-sided McNemar p of paired successes a, b (bool arrays)."""
-    from scipy.stats import binomtest
-    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
-    return 1.0 if n01 + n10 == 0 else float(binomtest(n01, n01 + n10).pvalue)
-
-
 def policies(cfg):
-    from egoloc.episode import TABLE1_ACTIONS
+    """Policy names, in report order."""
     return (["single", "passive"] + [f"always {a}" for a in range(len(TABLE1_ACTIONS))]
             + ["table1"] + [f"M={m}" for m in cfg.m_values]
             + [f"P={c}" for c in cfg.cap_values] + ["blind"])
@@ -143,8 +138,6 @@ def policies(cfg):
 
 def report(results, cfg):
     """Markdown table per classifier: top-1 [95 % CI], p vs passive, actions, Q gap."""
-    from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments.table1 import wilson
     lines = [f"# Policy study on {cfg.workspace}: {cfg.n_val_episodes} validation episodes\n",
              "Actions: " + ", ".join(f"{i} = (r {r:g} deg, f {f:g} m)"
                                      for i, (r, f) in enumerate(TABLE1_ACTIONS)) + "\n"]
@@ -167,13 +160,19 @@ def report(results, cfg):
 
 
 def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1"):
-    """Every (classifier, policy) job in spawned workers; writes results.json and study.md."""
-    from egoloc.experiments.table1 import _init_worker
+    """Every (classifier, policy) job in spawned workers; writes results.json and study.md and
+    returns study.md's text. Needs the planners of a Table 1 run in ``table1_dir``."""
+    from egoloc import workspace
+    workspace.load(cfg.workspace)              # an unknown name fails before any work
+    for clf in cfg.classifiers:
+        if not os.path.exists(planner_path(table1_dir, cfg.workspace, clf)):
+            raise FileNotFoundError(f"no Table 1 planner for {cfg.workspace} {clf} under "
+                                    f"{table1_dir}; run `make reproduce` first")
     out = out or os.path.join("runs", "policy_study", cfg.workspace)
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=init_worker) as pool:
         futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir) for clf, p in jobs]
         results = [f.result() for f in tqdm(futs, desc=f"policy study {cfg.workspace}")]
     write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results})

@@ -8,17 +8,21 @@ Jobs run in spawned worker processes (OpenMP is not fork-safe with Numba and tor
 from __future__ import annotations
 
 import csv
-import math
+import json
+import multiprocessing as mp
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, replace
-import multiprocessing as mp
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 from tqdm import tqdm
 
-from egoloc.experiments import write_csv, write_json, write_text
+from egoloc.classifiers import NAMES as CLASSIFIERS
+from egoloc.episode import MODES, TABLE1_ACTIONS
+from egoloc.experiments.common import (init_worker, make_robot, planner_path, start_poses,
+                                       stream, wilson, write_csv, write_json, write_text)
+from egoloc.fileio import atomic
 
 PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
     ("gcn", "active"): (67.8, 69.2, 68.3, 68.8, 61.6),
@@ -35,8 +39,8 @@ WORKSPACES = ("ws800", "ws801", "ws802", "ws806", "ws808")
 class Table1Config:
     """Paper defaults: 10,000 planner training episodes, L = 4, 10,000 particles."""
     workspaces: tuple = WORKSPACES
-    classifiers: tuple = ("gcn", "histogram")
-    modes: tuple = ("active", "passive", "single")
+    classifiers: tuple = CLASSIFIERS
+    modes: tuple = MODES
     n_train_views: int = 20_000
     n_test_views: int = 2_000
     n_train_episodes: int = 10_000
@@ -58,12 +62,13 @@ class Table1Config:
         return cls(n_train_views=2_000, n_test_views=300, n_train_episodes=200,
                    n_test_episodes=100, n_particles=2_000)
 
-
-def _init_worker():
-    import torch
-    from numba import config as numba_config, set_num_threads
-    torch.set_num_threads(1)
-    set_num_threads(1) if numba_config.NUMBA_NUM_THREADS > 1 else None
+    @classmethod
+    def load(cls, path):
+        """The config a run saved as JSON (its tuples come back as tuples)."""
+        with open(path) as f:
+            saved = json.load(f)
+        tuples = {fld.name for fld in fields(cls) if isinstance(fld.default, tuple)}
+        return cls(**{k: tuple(v) if k in tuples else v for k, v in saved.items()})
 
 
 def _classifier_job(cfg, ws_name, data_root, runs_root):
@@ -77,42 +82,28 @@ def _classifier_job(cfg, ws_name, data_root, runs_root):
     return out
 
 
-def start_poses(ws, n, seed, stream):
-    """Seeded start poses of episodes: stream 0 for training, 1 for testing."""
-    return ws.sample_free_poses(n, np.random.default_rng([seed, 10 + stream]))
-
-
-def planner_path(out, ws_name, clf_name):
-    return os.path.join(out, "planners", f"{ws_name}-{clf_name}.npz")
-
-
 def test_episode(ws, cfg, index):
     """Start pose and random stream of test episode ``index`` (shared by every mode and
     classifier, and by ``egoloc episode --seed index``)."""
-    start = start_poses(ws, index + 1, cfg.seed, 1)[index]
-    return start, np.random.default_rng([cfg.seed, 30, index])
+    start = start_poses(ws, index + 1, cfg.seed, "test_starts")[index]
+    return start, stream(cfg.seed, "test_episode", index)
 
 
 def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
     """Train the planner of one (workspace, classifier), save it, then test every mode."""
-    from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments import make_robot
-
     robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
                        cfg.seed, runs_root)
     ws, planner = robot.ws, robot.planner
     t0 = time.perf_counter()
-    train_starts = start_poses(ws, cfg.n_train_episodes, cfg.seed, 0)
+    train_starts = start_poses(ws, cfg.n_train_episodes, cfg.seed, "train_starts")
     train_success = []
     for i, pose in enumerate(train_starts):
-        res = robot.episode(pose, "active", np.random.default_rng([cfg.seed, 20, i]),
+        res = robot.episode(pose, "active", stream(cfg.seed, "train_episode", i),
                             episode_index=i, learn=True)
         train_success.append(res.success)
     train_s = time.perf_counter() - t0
-    path = planner_path(out, ws_name, clf_name)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    planner.save(path + ".tmp.npz")
-    os.replace(path + ".tmp.npz", path)
+    with atomic(planner_path(out, ws_name, clf_name), ".npz") as tmp:
+        planner.save(tmp)
     rows = []
     for mode in cfg.modes:
         for i in range(cfg.n_test_episodes):
@@ -130,17 +121,6 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
     return rows, {"workspace": ws_name, "classifier": clf_name, "train_seconds": train_s,
                   "planner_items": planner.n_items, "train_success_per_1000": curve,
                   "test_seconds": time.perf_counter() - t0 - train_s}
-
-
-def wilson(k, n, z=1.96):
-    """95 % Wilson score interval (lo, hi) of a proportion k / n."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (c - h, c + h)
 
 
 def summarise(rows):
@@ -204,7 +184,7 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
     """The whole experiment; returns the metrics and writes runs/table1/."""
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=init_worker) as pool:
         futs = [pool.submit(_classifier_job, config, ws, data_root, runs_root)
                 for ws in config.workspaces]
         clf_metrics = [m for f in tqdm(futs, desc="datasets + classifiers") for m in f.result()]
@@ -219,16 +199,50 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
     return write_outputs(rows, extra, config, out, time.perf_counter() - t0)
 
 
-def main(argv=None):
-    import argparse
-    p = argparse.ArgumentParser(prog="egoloc reproduce", description=__doc__)
-    p.add_argument("--quick", action="store_true", help="smoke version (minutes)")
-    p.add_argument("--out", default="runs/table1")
-    p.add_argument("--workers", type=int, default=2)
-    args = p.parse_args(argv)
-    cfg = Table1Config.quick() if args.quick else Table1Config()
-    cfg = replace(cfg, workers=args.workers)
-    out = args.out + ("-quick" if args.quick and args.out == "runs/table1" else "")
-    metrics = run(cfg, out=out, runs_root="runs/train-quick" if args.quick else "runs/train")
-    print(open(os.path.join(out, "table1.md")).read())
-    return metrics
+def main(quick=False, workers=Table1Config.workers):
+    """``egoloc reproduce``: the full run into runs/table1/ (``quick``: the smoke version
+    into runs/table1-quick/, classifiers in runs/train-quick/); returns table1.md's text."""
+    cfg = replace(Table1Config.quick() if quick else Table1Config(), workers=workers)
+    suffix = "-quick" if quick else ""
+    out = "runs/table1" + suffix
+    run(cfg, out=out, runs_root="runs/train" + suffix)
+    with open(os.path.join(out, "table1.md")) as f:
+        return f.read()
+
+
+def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/train",
+            table1_dir="runs/table1", viz_path=None):
+    """``egoloc episode``: replay test episode ``index`` of the Table 1 run in ``table1_dir``
+    (its saved config, its planner for active mode); returns the printed report, and draws
+    the episode (the paper's Fig. 6) into ``viz_path`` when given."""
+    saved = os.path.join(table1_dir, "config.json")
+    cfg = Table1Config.load(saved) if os.path.exists(saved) else Table1Config()
+    try:
+        robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
+                           cfg.seed, runs_root)
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"{e} (or `make reproduce`, which trains everything)") from None
+    if mode == "active":
+        path = planner_path(table1_dir, ws_name, clf_name)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no trained planner at {path}; run `make reproduce` first")
+        from egoloc.planner import NNQPlanner
+        robot.planner = NNQPlanner.load(path)
+    ws = robot.ws
+    start, rng = test_episode(ws, cfg, index)
+    res = robot.episode(start, mode, rng, record=True)
+    lines = [f"{ws.name} {mode} {clf_name}, test episode {index}:"]
+    for t, c in enumerate(res.cycles):
+        act = TABLE1_ACTIONS[c.action] if c.action >= 0 else None
+        lines.append(f"  t={t + 1} pose ({c.pose[0]:6.2f}, {c.pose[1]:6.2f}, "
+                     f"{np.degrees(c.pose[2]):6.1f} deg)  true class {c.true_class:4d}  "
+                     f"top-1 {c.top1:4d} {'correct' if c.top1 == c.true_class else 'wrong  '}"
+                     + (f"  action (r {act[0]:g} deg, f {act[1]:g} m)" if act else ""))
+    lines.append(f"  reward {res.reward:+.0f}")
+    if viz_path:
+        from egoloc import viz
+        viz.episode_figure(ws, robot.places, res, TABLE1_ACTIONS, viz_path,
+                           title=f"{ws.name} {mode} {clf_name} episode {index}: "
+                                 f"{'success' if res.success else 'failure'}")
+        lines.append(f"wrote {viz_path}")
+    return "\n".join(lines)

@@ -5,12 +5,8 @@ import os
 import time
 from dataclasses import asdict, dataclass
 
-import numpy as np
-
-from egoloc import dataset
-from egoloc.experiments import write_json
-
-CLASSIFIERS = ("gcn", "histogram")
+from egoloc import classifiers, dataset
+from egoloc.experiments.common import topk_accuracy, write_json
 
 
 @dataclass(frozen=True)
@@ -30,53 +26,17 @@ class TrainConfig:
     def __post_init__(self):
         if self.epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {self.epochs}")
-        if self.classifier not in CLASSIFIERS:
-            raise ValueError(f"classifier must be one of {', '.join(CLASSIFIERS)}, "
+        if self.classifier not in classifiers.NAMES:
+            raise ValueError(f"classifier must be one of {', '.join(classifiers.NAMES)}, "
                              f"got {self.classifier!r}")
+
+    def gcn_params(self):
+        return dict(hidden=self.hidden, epochs=self.epochs, batch_size=self.batch_size,
+                    lr=self.lr)
 
     def dataset_config(self):
         return dataset.DatasetConfig(self.workspace, self.n_train, self.n_test, self.seed,
                                      self.classes)
-
-
-def run_dir(workspace, classifier, classes="grid", root="runs/train"):
-    suffix = "" if classes == "grid" else f"-{classes}"
-    return os.path.join(root, f"{workspace}-{classifier}{suffix}")
-
-
-def model_path(workspace, classifier, classes="grid", root="runs/train"):
-    ext = "pt" if classifier == "gcn" else "npz"
-    return os.path.join(run_dir(workspace, classifier, classes, root), f"model.{ext}")
-
-
-def fit(config, train_split, n_classes, progress=True):
-    """A fitted classifier (GCNClassifier or HistogramClassifier) for the config."""
-    if config.classifier == "gcn":
-        from egoloc.gcn import GCNClassifier, GCNConfig
-        gcfg = GCNConfig(n_classes=n_classes, hidden=config.hidden, epochs=config.epochs,
-                         batch_size=config.batch_size, lr=config.lr, seed=config.seed)
-        return GCNClassifier(gcfg, progress=progress).fit(train_split.maps, train_split.y)
-    from egoloc.histogram import HistogramClassifier
-    return HistogramClassifier(n_classes).fit(train_split.maps, train_split.y)
-
-
-def load_classifier(workspace, classifier, classes="grid", root="runs/train"):
-    """The trained classifier saved by ``egoloc train``; FileNotFoundError says how to make it."""
-    path = model_path(workspace, classifier, classes, root)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no trained {classifier} for {workspace} at {path}; run "
-                                f"`egoloc train {workspace} --classifier {classifier}` first")
-    if classifier == "gcn":
-        from egoloc.gcn import GCNClassifier
-        return GCNClassifier.load(path)
-    from egoloc.histogram import HistogramClassifier
-    return HistogramClassifier.load(path)
-
-
-def topk_accuracy(scores, y, ks=(1, 5)):
-    """Fraction of rows whose true class is among the k best (ties broken by class index)."""
-    order = np.argsort(-scores, axis=1, kind="stable")
-    return {k: float(np.mean((order[:, :k] == y[:, None]).any(axis=1))) for k in ks}
 
 
 def run(config, root="runs/train", data_root="data", progress=True):
@@ -84,7 +44,8 @@ def run(config, root="runs/train", data_root="data", progress=True):
     ds = dataset.get(config.dataset_config(), root=data_root, progress=progress)
     n_classes = ds.places.n_classes
     t0 = time.perf_counter()
-    clf = fit(config, ds.train, n_classes, progress)
+    clf = classifiers.fit(config.classifier, ds.train.maps, ds.train.y, n_classes, config.seed,
+                          progress, **config.gcn_params())
     train_s = time.perf_counter() - t0
     scores = clf.scores_batch(ds.test.maps)
     acc = topk_accuracy(scores, ds.test.y)
@@ -93,12 +54,23 @@ def run(config, root="runs/train", data_root="data", progress=True):
                "n_train": len(ds.train), "n_test": len(ds.test),
                "top1": acc[1], "top5": acc[5], "chance": 1.0 / n_classes,
                "train_seconds": train_s}
-    out = run_dir(config.workspace, config.classifier, config.classes, root)
-    os.makedirs(out, exist_ok=True)
-    path = model_path(config.workspace, config.classifier, config.classes, root)
-    tmp = path + ".tmp"
-    clf.save(tmp)
-    os.replace(tmp, path)
+    out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
+    classifiers.save(clf, classifiers.model_path(config.workspace, config.classifier,
+                                                 config.classes, root))
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "metrics.json"), metrics)
     return metrics
+
+
+def ensure(workspace, classifier, seed=0, root="runs/train"):
+    """Train ``classifier`` with the defaults of ``egoloc train`` unless ``root`` has one."""
+    if not os.path.exists(classifiers.model_path(workspace, classifier, root=root)):
+        run(TrainConfig(workspace, classifier, seed=seed), root=root)
+
+
+def main(config, root="runs/train", data_root="data"):
+    """``egoloc train``: ``run``, then one line with top-1 / top-5 and where the run went."""
+    m = run(config, root, data_root)
+    out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
+    return (f"{m['workspace']} {m['classifier']} ({m['classes']}, K={m['n_classes']}): "
+            f"top-1 {m['top1']:.3f}  top-5 {m['top5']:.3f}  chance {m['chance']:.4f}  -> {out}/")

@@ -1,0 +1,108 @@
+"""What every experiment shares: the robot factory, the random streams, atomic output files,
+worker set-up and the statistics of the reports."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+
+import numpy as np
+
+from egoloc.fileio import atomic
+
+# The one table of random streams: np.random.default_rng([seed, STREAMS[name], *index]).
+# Start poses of Table 1's training / test episodes and of the policy study's validation
+# episodes, the per-episode noise streams, the long-term walk and the benchmark.
+STREAMS = {"train_starts": 10, "test_starts": 11, "val_starts": 12,
+           "train_episode": 20, "test_episode": 30, "longterm": 40,
+           "bench_starts": 50, "bench_episode": 51, "val_episode": 60}
+
+
+def stream(seed, name, *index):
+    """The generator of random stream ``name`` (a key of STREAMS), e.g. of one episode."""
+    return np.random.default_rng([seed, STREAMS[name], *index])
+
+
+def start_poses(ws, n, seed, name):
+    """The first n start poses of stream ``name``; the same whatever n (fixed-size batches)."""
+    return ws.sample_free_poses(n, stream(seed, name))
+
+
+def planner_path(table1_dir, ws_name, clf_name):
+    """Where Table 1 saves the planner it trained for (workspace, classifier)."""
+    return os.path.join(table1_dir, "planners", f"{ws_name}-{clf_name}.npz")
+
+
+def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=0,
+               runs_root="runs/train", planner=None, unstick=False):
+    """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
+    trained under ``runs_root`` (FileNotFoundError names the command that trains it), an RRPF
+    of ``n_particles``, the default segmentation noise, and ``planner`` (a fresh NNQPlanner
+    over ``actions`` when None)."""
+    from egoloc import classifiers, workspace
+    from egoloc.episode import Robot
+    from egoloc.places import GridPlaces
+    from egoloc.planner import NNQPlanner
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+    ws = workspace.load(ws_name)
+    places = GridPlaces(ws)
+    clf = classifiers.load(ws_name, clf_name, root=runs_root)
+    if planner is None:
+        planner = NNQPlanner(len(actions), places.n_classes, seed=seed)
+    return Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
+                 SegmentationNoise(), actions, n_cycles, unstick=unstick)
+
+
+def init_worker():
+    """Spawned worker processes: one torch and one Numba thread each."""
+    import torch
+    from numba import config as numba_config, set_num_threads
+    torch.set_num_threads(1)
+    set_num_threads(1) if numba_config.NUMBA_NUM_THREADS > 1 else None
+
+
+def write_json(path, obj):
+    """Write JSON atomically (sorted keys, indent 2)."""
+    with atomic(path) as tmp, open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True)
+        f.write("\n")
+
+
+def write_text(path, text):
+    """Write a text file atomically."""
+    with atomic(path) as tmp, open(tmp, "w") as f:
+        f.write(text)
+
+
+def write_csv(path, rows):
+    """Write a list of dicts (same keys) as CSV atomically."""
+    with atomic(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def wilson(k, n, z=1.96):
+    """95 % Wilson score interval (lo, hi) of a proportion k / n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (c - h, c + h)
+
+
+def mcnemar_p(a, b):
+    """Exact two-sided McNemar p of paired successes a, b (bool arrays)."""
+    from scipy.stats import binomtest
+    n01, n10 = int(np.sum(~a & b)), int(np.sum(a & ~b))
+    return 1.0 if n01 + n10 == 0 else float(binomtest(n01, n01 + n10).pvalue)
+
+
+def topk_accuracy(scores, y, ks=(1, 5)):
+    """Fraction of rows whose true class is among the k best (ties broken by class index)."""
+    order = np.argsort(-scores, axis=1, kind="stable")
+    return {k: float(np.mean((order[:, :k] == y[:, None]).any(axis=1))) for k in ks}
