@@ -17,14 +17,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from egoloc.gcn import reciprocal_ranks
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.scene_graph import parse
 
 MODES = ("active", "passive", "single")
 
 # Table 1 action set: (rotate deg, forward m). Not the paper's: the paper gives only its
 # long-term set below. Ours has four turns in place, four turn-and-drive moves and a plain
-# drive, so the robot can both look around and change its viewpoint (docs/design/actions.md).
+# drive, so the robot can both look around and change its viewpoint (docs/design/episode.md).
 TABLE1_ACTIONS = ((0.0, 1.0), (30.0, 0.0), (-30.0, 0.0), (90.0, 0.0), (-90.0, 0.0),
                   (180.0, 0.0), (45.0, 0.5), (-45.0, 0.5), (0.0, 0.5))
 # The paper's long-term action set (§4), tuned to avoid getting stuck.

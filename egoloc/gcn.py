@@ -31,8 +31,7 @@ class GCNConfig:
     lr: float = 0.001
     seed: int = 0
     # "mean" (DGL's mean_nodes) or "sum+mean" (concatenated; keeps the node count). The paper
-    # leaves it open; on ws801 (648 classes, 12k noisy views) sum+mean doubles top-1 after the
-    # paper's 5 epochs (0.034-0.042 -> 0.072-0.079) and matches mean once both converge.
+    # leaves it open; why sum+mean: docs/design/classifiers.md.
     readout: str = "sum+mean"
 
 
@@ -220,23 +219,3 @@ class GCNClassifier:
         model.load_state_dict(ckpt["state_dict"])
         return cls(config, progress=False, extra=ckpt["extra"])._set_model(model)
 
-
-def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
-    """rr[c] = 1 / (rank(c) + 1), rank 0 = highest score, along the last axis, float64.
-    Tied scores share one value, the mean of the reciprocal ranks their positions span: what
-    breaking the tie uniformly at random gives on average, so no class gains from its id and
-    the vector still sums to 1 + 1/2 + ... + 1/K; all-equal scores give every class
-    H_K / K."""
-    scores = np.asarray(scores, np.float64)
-    k = scores.shape[-1]
-    rows = scores.reshape(-1, k)
-    order = np.argsort(-rows, axis=-1, kind="stable")
-    ranked = np.take_along_axis(rows, order, -1)
-    starts = np.ones(ranked.shape, bool)
-    starts[:, 1:] = ranked[:, 1:] != ranked[:, :-1]
-    group = np.cumsum(starts.ravel()) - 1          # tie groups, numbered across rows
-    base = np.tile(1.0 / np.arange(1.0, k + 1.0), len(rows))
-    shared = (np.bincount(group, base) / np.bincount(group))[group].reshape(rows.shape)
-    rr = np.empty_like(shared)
-    np.put_along_axis(rr, order, shared, -1)
-    return rr.reshape(scores.shape)

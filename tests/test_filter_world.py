@@ -8,7 +8,7 @@ import pytest
 
 from egoloc import rrpf
 from egoloc.episode import TABLE1_ACTIONS, Robot
-from egoloc.gcn import reciprocal_ranks
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.places import GridPlaces
 from egoloc.workspace.motion import free_run
 
@@ -103,7 +103,7 @@ def test_every_robot_pose_is_a_filter_pose(presets, name):
     cls = np.empty(len(ends), np.int32)
     P = np.vstack([ends[:, 0], ends[:, 1], np.cos(ends[:, 2]), np.sin(ends[:, 2]),
                    np.zeros(len(ends))])
-    rrpf.classify_kernel(P, cls, *pf.geometry[:3])
+    rrpf.classify_kernel(P, cls, *pf.geometry.lookup)
     assert (cls >= 0).all()                        # the filter can hold every one of them
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from egoloc import rrpf
-from egoloc.gcn import reciprocal_ranks
+from egoloc.experiments import lab_rrpf
+from egoloc.rrpf import reciprocal_ranks
 from egoloc.places import GridPlaces
 from egoloc.workspace.motion import free_run
 
@@ -129,7 +130,7 @@ def test_heading_bin_equals_classify(ws801, places):
     P = np.vstack([poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]),
                    np.zeros(len(poses))])
     cls = np.empty(len(poses), np.int32)
-    rrpf.classify_kernel(P, cls, *pf.geometry[:3])
+    rrpf.classify_kernel(P, cls, *pf.geometry.lookup)
     ref = places.classify(poses)
     free = ref >= 0
     (x0, y0), res = ws801.raster_origin, ws801.raster_res
@@ -148,7 +149,7 @@ def run_episode(ws, places, pf, rng):
     free = []
     for t in range(4):
         if t:
-            action = rrpf.ACTIONS[rng.integers(len(rrpf.ACTIONS))]
+            action = lab_rrpf.ACTIONS[rng.integers(len(lab_rrpf.ACTIONS))]
             pose, info = ws.step(pose, action, rng)
             pf.predict(action, info["collided"])
         truth = int(places.classify(pose)[0])
@@ -243,7 +244,7 @@ def test_class_scores_is_max_pool(ws801, places):
 def test_numpy_peer_matches_kernels(ws801, places, collision):
     rng = np.random.default_rng(8)
     filters = [cls(ws801, places, n_particles=3000, seed=9, weight="exp", collision=collision)
-               for cls in (rrpf.RRPF, rrpf.NumpyRRPF)]
+               for cls in (rrpf.RRPF, lab_rrpf.NumpyRRPF)]
     for _ in range(4):
         action = (rng.uniform(-170, 170), 1.2)
         rr = reciprocal_ranks(rng.standard_normal(places.n_classes))
@@ -259,5 +260,5 @@ def test_numpy_peer_matches_kernels(ws801, places, collision):
 
 
 def test_fusion_beats_single_view():
-    acc = rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
+    acc = lab_rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
     assert acc["default"] >= acc["single view"] + 0.1, acc

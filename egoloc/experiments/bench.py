@@ -15,7 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from egoloc.experiments import write_csv, write_json, write_text
+from egoloc.experiments.common import (make_robot, start_poses, stream, write_csv, write_json,
+                                       write_text)
 
 
 ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")
@@ -39,11 +40,12 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     from tqdm import tqdm
 
     from egoloc.episode import TABLE1_ACTIONS
-    from egoloc.experiments import make_robot
+    from egoloc.experiments import train
+    train.ensure(cfg.workspace, "gcn", cfg.seed, runs_root)    # a fresh clone trains first
     robot = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 10_000, seed=cfg.seed,
-                       runs_root=runs_root, train_missing=True)   # a fresh clone trains first
+                       runs_root=runs_root)
     ws = robot.ws
-    starts = ws.sample_free_poses(cfg.n_episodes + 1, np.random.default_rng([cfg.seed, 50]))
+    starts = start_poses(ws, cfg.n_episodes + 1, cfg.seed, "bench_starts")
     t0 = time.perf_counter()
     warm = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 100, seed=cfg.seed,
                       runs_root=runs_root)
@@ -53,7 +55,7 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     parts = SIM_PARTS + ROBOT_PARTS
     rows = []
     for i in tqdm(range(cfg.n_episodes), desc="bench: planner training", disable=not progress):
-        res = robot.episode(starts[i], "active", np.random.default_rng([cfg.seed, 51, i]), i,
+        res = robot.episode(starts[i], "active", stream(cfg.seed, "bench_episode", i), i,
                             learn=True)
         for t, c in enumerate(res.cycles):
             rows.append([i, t] + [c.times.get(p, 0.0) * 1e3 for p in parts])
@@ -92,13 +94,13 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
     trained planner) against its index as it stood after 1 window, half the run and the whole
     run of episodes (rebuilt from the first items; keyed "N episodes"): posting entries one
     Q(s, a) scans, and us per all-actions query (best of ``repeats``, sizes interleaved)."""
-    from egoloc.planner import _words_to_scores
+    from egoloc.experiments.lab_planner import words_to_scores
     n = planner.n_items
     per_episode = n / cfg.n_episodes
     cuts = {f"{e} episodes": e for e in (cfg.window, cfg.n_episodes // 2, cfg.n_episodes)}
     rng = np.random.default_rng(cfg.seed)
     picks = rng.choice(n, min(n_queries, n), replace=False)
-    states = [_words_to_scores(planner._words[i], planner.n_classes) for i in picks]
+    states = [words_to_scores(w, planner.n_classes) for w in planner.item_words(picks)]
     built = {}
     for name, episodes in cuts.items():
         built[name] = planner.first_items(int(round(episodes * per_episode)))
@@ -156,8 +158,10 @@ def components(cfg):
     """Dict of measured component figures."""
     import torch
 
-    from egoloc import planner, rrpf, workspace
-    from egoloc.gcn import GCNClassifier, GCNConfig, collate, reciprocal_ranks
+    from egoloc import workspace
+    from egoloc.experiments import lab_planner, lab_rrpf
+    from egoloc.gcn import GCNClassifier, GCNConfig, collate
+    from egoloc.rrpf import reciprocal_ranks
     from egoloc.histogram import HistogramClassifier
     from egoloc.places import GridPlaces
     from egoloc.scene_graph import parse
@@ -197,34 +201,11 @@ def components(cfg):
     out["histogram_ms_per_view"] = 1e3 * _per_call(hist.scores, maps)
 
     out["noise_quality"] = noise_quality(seed=cfg.seed)
-    out["rrpf"] = rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
-    out["planner"] = planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
-    sk = sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
+    out["rrpf"] = lab_rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
+    out["planner"] = lab_planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
+    sk = lab_planner.sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
     for p in out["planner"]:
         p["sklearn_brute_us"] = sk[p["size"]]
-    return out
-
-
-def sklearn_brute_us(sizes, n_classes=648, n_actions=9, m=8, n_queries=200, seed=0):
-    """Microseconds per 4-NN query of scikit-learn's brute-force NearestNeighbors (cosine,
-    sparse reciprocal-rank vectors) over one action's share of ``size`` stored states drawn
-    like the planner benchmark's."""
-    import scipy.sparse
-    from sklearn.neighbors import NearestNeighbors
-
-    from egoloc.planner import _synthetic_words
-    weights = 1.0 / np.arange(1, m + 1)
-    queries = _synthetic_words(n_queries, n_classes, m, seed + 1)
-    q = scipy.sparse.csr_matrix((np.tile(weights, n_queries), queries.ravel(),
-                                 np.arange(0, queries.size + 1, m)), shape=(n_queries, n_classes))
-    out = {}
-    for size in sizes:
-        words = _synthetic_words(max(size // n_actions, 4), n_classes, m, seed)
-        x = scipy.sparse.csr_matrix((np.tile(weights, len(words)), words.ravel(),
-                                     np.arange(0, words.size + 1, m)), shape=(len(words), n_classes))
-        nn = NearestNeighbors(n_neighbors=4, algorithm="brute", metric="cosine").fit(x)
-        nn.kneighbors(q[:1])
-        out[size] = 1e6 * _per_call(lambda i: nn.kneighbors(q[i:i + 1]), range(n_queries), 1)
     return out
 
 
@@ -323,5 +304,6 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     return md
 
 
-def main(argv=None):
-    print(run())
+def main():
+    """``egoloc bench``: the whole benchmark; returns summary.md's text."""
+    return run()
