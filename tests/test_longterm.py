@@ -41,6 +41,9 @@ def test_walk_metrics_add_up(presets, tmp_path):
     if by_class:
         assert m["top1_class_visited"] == 100.0 * np.mean([int(r["success"]) for r in by_class])
     assert m["eval_starts_in_visited_classes"] == len(by_class)
+    for prev, row in zip(rows, rows[1:]):       # one walk: each episode starts at the last end
+        assert (row["start_x"], row["start_y"], row["start_theta"]) == \
+            (prev["x"], prev["y"], prev["theta"])
     stuck = [int(r["stuck"]) for r in rows]
     assert m["stuck_per_episode"] == np.mean(stuck)
     assert all(int(r["stuck"]) <= int(r["collisions"]) for r in rows)

@@ -29,3 +29,23 @@ def test_blind_planner_ignores_the_state_and_learns_the_best_action():
 def test_every_policy_is_named_once():
     names = policies(StudyConfig())
     assert len(names) == len(set(names)) == 2 + 9 + 1 + 2 + 1 + 1
+
+
+def test_summary_tests_every_policy_against_passive_and_the_table1_planner(tmp_path):
+    import json
+    from egoloc.experiments.policy_study import write_reports
+    cfg = StudyConfig(classifiers=("gcn",), n_val_episodes=40)
+    rng = np.random.default_rng(0)
+    results = [{"classifier": "gcn", "policy": name,
+                "success": (rng.random(40) < 0.2 + 0.02 * i).tolist(),
+                "action_counts": [1] * 9, "mean_q_gap": None}
+               for i, name in enumerate(policies(cfg))]
+    text = write_reports(results, cfg, str(tmp_path))
+    saved = json.loads((tmp_path / "results.json").read_text())["summary"]["gcn"]
+    by = {r["policy"]: np.array(r["success"]) for r in results}
+    for name, row in saved.items():
+        assert row["p_vs_passive"] == mcnemar_p(by[name], by["passive"])
+        assert row["p_vs_table1"] == mcnemar_p(by[name], by["table1"])
+        assert row["top1"] == 100 * by[name].mean()
+    assert saved["table1"]["p_vs_table1"] == 1.0
+    assert "p vs Table 1 planner" in text and (tmp_path / "study.md").read_text() == text

@@ -1,3 +1,4 @@
+import json
 import math
 
 import numpy as np
@@ -43,3 +44,54 @@ def test_table_is_rebuilt_from_the_written_files(tmp_path):
     metrics = table1.write_outputs(rows, {}, cfg, str(tmp_path), 1.0)
     assert table1.summarise(table1.load_rows(tmp_path / "episodes.csv")) == metrics
     assert table1.table_markdown(metrics, cfg) in (tmp_path / "table1.md").read_text()
+
+
+def plain_mcnemar_p(b, c):
+    """Exact two-sided McNemar p written out: twice the smaller binomial(b + c, 1/2) tail."""
+    n = b + c
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def test_active_against_passive_is_a_paired_mcnemar_test(tmp_path):
+    rng = np.random.default_rng(0)
+    rows = []
+    for ws, p_active in (("ws801", 0.5), ("ws806", 0.3)):
+        for i in range(200):
+            base = rng.random()
+            for mode, p in (("active", p_active), ("passive", 0.3), ("single", 0.1)):
+                rows.append({"workspace": ws, "classifier": "gcn", "mode": mode, "episode": i,
+                             "success": int(base < p)})
+    tests = table1.paired_tests(rows)
+    for ws in ("ws801", "ws806"):
+        t = tests["gcn"][ws]
+        a = np.array([r["success"] for r in rows if r["workspace"] == ws and r["mode"] == "active"])
+        b = np.array([r["success"] for r in rows if r["workspace"] == ws and r["mode"] == "passive"])
+        assert t["active_minus_passive"] == pytest.approx(100 * (a.mean() - b.mean()))
+        assert (t["active_only"], t["passive_only"]) == (int(np.sum(a > b)), int(np.sum(b > a)))
+        assert t["mcnemar_p"] == pytest.approx(plain_mcnemar_p(t["active_only"], t["passive_only"]))
+    assert tests["gcn"]["ws801"]["mcnemar_p"] < 1e-6 and tests["gcn"]["ws806"]["mcnemar_p"] == 1.0
+    cfg = table1.Table1Config(workspaces=("ws801", "ws806"), classifiers=("gcn",))
+    table1.write_outputs(rows, {}, cfg, str(tmp_path), 1.0)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["active_vs_passive"] == json.loads(json.dumps(tests))
+    assert "+" in (tmp_path / "table1.md").read_text().split("McNemar")[-1]
+    assert table1.rebuild(str(tmp_path)) == table1.summarise(rows)
+
+
+def test_topk_accuracy_counts_ties_at_random_not_by_class_id():
+    """Against a plain Monte-Carlo reference: shuffle the classes, stable-sort, count."""
+    rng = np.random.default_rng(2)
+    scores = rng.integers(0, 4, (300, 12)).astype(float)       # ties everywhere
+    y = rng.integers(0, 12, 300)
+    hits = {1: 0, 5: 0}
+    for _ in range(400):
+        perm = rng.permutation(12)
+        order = perm[np.argsort(-scores[:, perm], axis=1, kind="stable")]
+        for k in hits:
+            hits[k] += (order[:, :k] == y[:, None]).any(axis=1).sum()
+    acc = common.topk_accuracy(scores, y)
+    for k in hits:
+        assert acc[k] == pytest.approx(hits[k] / (400 * 300), abs=0.01)
+    flat = common.topk_accuracy(np.zeros((12, 12)), np.arange(12))
+    assert flat == {1: pytest.approx(1 / 12), 5: pytest.approx(5 / 12)}

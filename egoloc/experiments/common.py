@@ -11,6 +11,19 @@ import numpy as np
 
 from egoloc.fileio import atomic
 
+# Bump when the method (filter, planner, episode loop) changes what a run measures. Every run's
+# metrics record it with the simulator version, so results of different versions never mix.
+# 2: the filter lives in the robot's world (one free space, drives that stop at obstacles, the
+# commanded action as odometry, ties that ignore class ids).
+METHOD_VERSION = 2
+
+
+def results_version():
+    """{'sim_version', 'method_version'}: what marks a run's results."""
+    from egoloc.workspace.world import SIM_VERSION
+    return {"sim_version": SIM_VERSION, "method_version": METHOD_VERSION}
+
+
 # The one table of random streams: np.random.default_rng([seed, STREAMS[name], *index]).
 # Start poses of Table 1's training / test episodes and of the policy study's validation
 # episodes, the per-episode noise streams, the long-term walk and the benchmark.
@@ -103,6 +116,11 @@ def mcnemar_p(a, b):
 
 
 def topk_accuracy(scores, y, ks=(1, 5)):
-    """Fraction of rows whose true class is among the k best (ties broken by class index)."""
-    order = np.argsort(-scores, axis=1, kind="stable")
-    return {k: float(np.mean((order[:, :k] == y[:, None]).any(axis=1))) for k in ks}
+    """Expected fraction of rows whose true class is among the k best when ties are broken
+    uniformly at random (never by class index): with g classes scoring higher than the true
+    one and m scoring the same (itself included), a row counts clip((k - g) / m, 0, 1)."""
+    scores = np.asarray(scores, np.float64)
+    true = scores[np.arange(len(y)), y][:, None]
+    higher = (scores > true).sum(axis=1)
+    same = (scores == true).sum(axis=1)
+    return {k: float(np.mean(np.clip((k - higher) / same, 0.0, 1.0))) for k in ks}

@@ -91,8 +91,12 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
                      "collisions": sum(c.collided for c in moves),
                      "stuck": sum(c.collided and c.forward < STUCK_M for c in moves),
                      "stuck_escapes": sum(c.unstuck for c in moves),
+                     "start_x": round(float(res.cycles[0].pose[0]), 3),
+                     "start_y": round(float(res.cycles[0].pose[1]), 3),
+                     "start_theta": round(float(res.cycles[0].pose[2]), 4),
                      "x": round(float(res.cycles[-1].pose[0]), 3),
-                     "y": round(float(res.cycles[-1].pose[1]), 3)})
+                     "y": round(float(res.cycles[-1].pose[1]), 3),
+                     "theta": round(float(res.cycles[-1].pose[2]), 4)})
         path += [c.pose[:2] for c in res.cycles[1:]]
         pose = res.cycles[-1].pose
     wall = time.perf_counter() - t0

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import TABLE1_ACTIONS
 from egoloc.experiments.common import (init_worker, make_robot, mcnemar_p, planner_path,
+                                       results_version,
                                        start_poses, stream, wilson, write_json, write_text)
 from egoloc.planner import NNQPlanner
 
@@ -136,27 +137,56 @@ def policies(cfg):
             + [f"P={c}" for c in cfg.cap_values] + ["blind"])
 
 
-def report(results, cfg):
-    """Markdown table per classifier: top-1 [95 % CI], p vs passive, actions, Q gap."""
-    lines = [f"# Policy study on {cfg.workspace}: {cfg.n_val_episodes} validation episodes\n",
-             "Actions: " + ", ".join(f"{i} = (r {r:g} deg, f {f:g} m)"
-                                     for i, (r, f) in enumerate(TABLE1_ACTIONS)) + "\n"]
+def summary(results, cfg):
+    """summary[clf][policy] = top-1 %, its 95 % interval, the paired McNemar p against
+    passive and against the Table 1 planner, and the action shares %."""
+    out = {}
     for clf in cfg.classifiers:
         mine = {r["policy"]: r for r in results if r["classifier"] == clf}
         passive = np.array(mine["passive"]["success"])
-        lines += [f"\n## {clf}\n", "| policy | top-1 % | 95 % CI | p vs passive | "
-                  "action share % (0..8) | mean Q gap |", "|---|---|---|---|---|---|"]
+        planner = np.array(mine["table1"]["success"])
         for name in policies(cfg):
             r = mine[name]
             s = np.array(r["success"])
             lo, hi = wilson(int(s.sum()), len(s))
             counts = np.array(r["action_counts"])
-            share = " ".join(f"{100 * c / max(counts.sum(), 1):.0f}" for c in counts)
+            out.setdefault(clf, {})[name] = {
+                "top1": 100 * s.mean(), "lo": 100 * lo, "hi": 100 * hi, "n": len(s),
+                "p_vs_passive": mcnemar_p(s, passive), "p_vs_table1": mcnemar_p(s, planner),
+                "action_share": (100 * counts / max(counts.sum(), 1)).tolist(),
+                "mean_q_gap": r["mean_q_gap"]}
+    return out
+
+
+def report(summ, cfg):
+    """Markdown table per classifier: top-1 [95 % CI], p vs passive and vs the Table 1
+    planner, action shares, Q gap."""
+    lines = [f"# Policy study on {cfg.workspace}: {cfg.n_val_episodes} validation episodes\n",
+             "Actions: " + ", ".join(f"{i} = (r {r:g} deg, f {f:g} m)"
+                                     for i, (r, f) in enumerate(TABLE1_ACTIONS)) + "\n",
+             "p: exact paired McNemar test on the same validation episodes.\n"]
+    for clf in cfg.classifiers:
+        lines += [f"\n## {clf}\n", "| policy | top-1 % | 95 % CI | p vs passive | "
+                  "p vs Table 1 planner | action share % (0..8) | mean Q gap |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, r in summ[clf].items():
+            share = " ".join(f"{v:.0f}" for v in r["action_share"]) if name != "single" else ""
             gap = "" if r["mean_q_gap"] is None else f"{r['mean_q_gap']:.4f}"
-            lines.append(f"| {name} | {100 * s.mean():.1f} | {100 * lo:.1f}-{100 * hi:.1f} | "
-                         f"{mcnemar_p(s, passive):.3g} | {share if name != 'single' else ''} "
-                         f"| {gap} |")
+            lines.append(f"| {name} | {r['top1']:.1f} | {r['lo']:.1f}-{r['hi']:.1f} | "
+                         f"{r['p_vs_passive']:.3g} | {r['p_vs_table1']:.3g} | {share} | {gap} |")
     return "\n".join(lines) + "\n"
+
+
+def write_reports(results, cfg, out):
+    """results.json (raw per-episode successes and the summary) and study.md; returns the
+    markdown. Also rebuilds a finished study's reports from its results."""
+    summ = summary(results, cfg)
+    write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results,
+                                                   "summary": summ,
+                                                   "version": results_version()})
+    text = report(summ, cfg)
+    write_text(os.path.join(out, "study.md"), text)
+    return text
 
 
 def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1"):
@@ -175,7 +205,4 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
     with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=init_worker) as pool:
         futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir) for clf, p in jobs]
         results = [f.result() for f in tqdm(futs, desc=f"policy study {cfg.workspace}")]
-    write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results})
-    text = report(results, cfg)
-    write_text(os.path.join(out, "study.md"), text)
-    return text
+    return write_reports(results, cfg, out)

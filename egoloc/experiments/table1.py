@@ -20,7 +20,8 @@ from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import MODES, TABLE1_ACTIONS
-from egoloc.experiments.common import (init_worker, make_robot, planner_path, start_poses,
+from egoloc.experiments.common import (init_worker, make_robot, mcnemar_p, planner_path,
+                                       results_version, start_poses,
                                        stream, wilson, write_csv, write_json, write_text)
 from egoloc.fileio import atomic
 
@@ -138,6 +139,41 @@ def summarise(rows):
     return metrics
 
 
+def paired_tests(rows):
+    """tests[clf][ws] = active against passive on the same test episodes: top-1 difference
+    (points), episodes won by active only / passive only, and the exact McNemar p."""
+    won = {}
+    for r in rows:
+        if r["mode"] in ("active", "passive"):
+            key = (r["classifier"], r["workspace"])
+            won.setdefault(key, {}).setdefault(r["mode"], {})[int(r["episode"])] = \
+                bool(int(r["success"]))
+    tests = {}
+    for (clf, ws), by_mode in sorted(won.items()):
+        if len(by_mode) < 2:
+            continue
+        ids = sorted(set(by_mode["active"]) & set(by_mode["passive"]))
+        a = np.array([by_mode["active"][i] for i in ids])
+        b = np.array([by_mode["passive"][i] for i in ids])
+        tests.setdefault(clf, {})[ws] = {
+            "active_minus_passive": 100.0 * (a.mean() - b.mean()),
+            "active_only": int(np.sum(a & ~b)), "passive_only": int(np.sum(~a & b)),
+            "mcnemar_p": mcnemar_p(a, b), "n": len(ids)}
+    return tests
+
+
+def tests_markdown(tests, config):
+    """Active against passive per classifier and workspace: difference and McNemar p."""
+    lines = ["| classifier | " + " | ".join(config.workspaces) + " |",
+             "|---|" + "---|" * len(config.workspaces)]
+    for clf in config.classifiers:
+        cells = [f"{t['active_minus_passive']:+.1f} (p = {t['mcnemar_p']:.2g})"
+                 if (t := tests.get(clf, {}).get(ws)) else "-" for ws in config.workspaces]
+        lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | " + " | ".join(cells)
+                     + " |")
+    return "\n".join(lines)
+
+
 def table_markdown(metrics, config):
     """Table 1 in the paper's layout: ours with 95 % intervals, the paper's beside."""
     head = "| classifier | mode | " + " | ".join(w.removeprefix("ws") for w in
@@ -166,18 +202,32 @@ def write_outputs(rows, extra, config, out, wall_s):
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "episodes.csv"), rows)
     metrics = summarise(rows)
+    tests = paired_tests(rows)
     write_json(os.path.join(out, "config.json"), asdict(config))
-    write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "jobs": extra,
-                                                   "wall_seconds": wall_s})
+    write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "active_vs_passive": tests,
+                                                   "jobs": extra, "wall_seconds": wall_s,
+                                                   "version": results_version()})
     n = config.n_test_episodes
     text = (f"# Table 1: top-1 localization accuracy (%)\n\n"
             f"Ours: {n} test episodes per cell, 95 % Wilson intervals in brackets; the paper's "
             f"figures (Habitat-Sim / HM3D) in parentheses. Planner trained for "
             f"{config.n_train_episodes} episodes, L = {config.n_cycles}, "
             f"{config.n_particles} particles. Wall time {wall_s / 60:.1f} min.\n\n"
-            + table_markdown(metrics, config) + "\n")
+            + table_markdown(metrics, config) + "\n\n"
+            "Active against passive on the same test episodes: top-1 difference in points "
+            "and the exact paired McNemar p.\n\n" + tests_markdown(tests, config) + "\n")
     write_text(os.path.join(out, "table1.md"), text)
     return metrics
+
+
+def rebuild(out="runs/table1"):
+    """Rewrite metrics.json and table1.md of a finished run from its own files (config.json,
+    episodes.csv and the job records in metrics.json); returns the metrics."""
+    cfg = Table1Config.load(os.path.join(out, "config.json"))
+    with open(os.path.join(out, "metrics.json")) as f:
+        old = json.load(f)
+    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), old["jobs"], cfg, out,
+                         old["wall_seconds"])
 
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train"):
