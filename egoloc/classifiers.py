@@ -9,7 +9,6 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from egoloc.fileio import atomic
 
 NAMES = ("gcn", "histogram")
 
@@ -24,7 +23,8 @@ class Classifier(Protocol):
     def scores_batch(self, maps) -> np.ndarray:
         """(n, K) float64 scores of many maps."""
 
-    def save(self, path) -> None: ...
+    def save(self, path, provenance=None) -> str:
+        """Write a checksummed artifact (egoloc.fileio); returns the checksum."""
 
 
 def _check(name):
@@ -51,25 +51,38 @@ def run_dir(workspace, classifier, classes="grid", root="runs/train"):
 
 
 def model_path(workspace, classifier, classes="grid", root="runs/train"):
-    ext = "pt" if classifier == "gcn" else "npz"
-    return os.path.join(run_dir(workspace, classifier, classes, root), f"model.{ext}")
+    return os.path.join(run_dir(workspace, classifier, classes, root), "model.npz")
 
 
-def save(clf, path):
-    """Write a classifier's file atomically."""
-    with atomic(path) as tmp:
-        clf.save(tmp)
+def provenance(workspace, classes, dataset_checksum):
+    """What a saved classifier must agree with to be used: its workspace, place partition,
+    simulator version and the dataset it learnt from."""
+    from egoloc.workspace.world import SIM_VERSION
+    return {"workspace": workspace, "classes": classes, "sim_version": SIM_VERSION,
+            "dataset_checksum": dataset_checksum}
+
+
+def save(clf, path, provenance):
+    """Write a classifier's file atomically, with its ``provenance``; returns its checksum."""
+    return clf.save(path, provenance)
 
 
 def load(workspace, classifier, classes="grid", root="runs/train"):
-    """The classifier saved by ``egoloc train``; FileNotFoundError says how to make it."""
+    """The classifier saved by ``egoloc train``, verified: intact, and made for this
+    workspace, place partition and simulator version (``ArtifactError`` names the command that
+    rebuilds it). Its ``checksum_`` identifies it to the planners trained on it."""
+    from egoloc.workspace.world import SIM_VERSION
     _check(classifier)
     path = model_path(workspace, classifier, classes, root)
+    rebuild = (f"egoloc train {workspace} --classifier {classifier}"
+               + ("" if classes == "grid" else f" --classes {classes}")
+               + ("" if root == "runs/train" else f" --runs {root}"))
     if not os.path.exists(path):
         raise FileNotFoundError(f"no trained {classifier} for {workspace} at {path}; run "
-                                f"`egoloc train {workspace} --classifier {classifier}` first")
+                                f"`{rebuild}` first")
+    expect = {"workspace": workspace, "classes": classes, "sim_version": SIM_VERSION}
     if classifier == "gcn":
         from egoloc.gcn import GCNClassifier
-        return GCNClassifier.load(path)
+        return GCNClassifier.load(path, expect, rebuild)
     from egoloc.histogram import HistogramClassifier
-    return HistogramClassifier.load(path)
+    return HistogramClassifier.load(path, expect, rebuild)

@@ -6,17 +6,16 @@ offset array per split. Train and test poses are drawn from independent random s
 """
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from tqdm import tqdm
 
-from egoloc.fileio import atomic
-from egoloc.scene_graph import N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse
+from egoloc.fileio import ArtifactError, read_npz, write_npz
+from egoloc.scene_graph import N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
 SPLITS = ("train", "test")
 CLASSES = ("grid", "kmeans")   # place partitions: GridPlaces, KMeansPlaces
 
@@ -64,10 +63,11 @@ class Dataset:
     places: object
     train: Split
     test: Split
+    checksum: str = ""           # of its file, once saved or loaded
 
 
-class DatasetError(ValueError):
-    """A dataset file that is truncated, foreign, or from another format version."""
+class DatasetError(ArtifactError):
+    """A dataset file that is truncated, damaged, foreign, or of another format version."""
 
 
 def make_places(ws, kind, train_poses, seed):
@@ -91,7 +91,21 @@ def _pack(maps):
 
 
 def _unpack(features, node_ptr, boxes, edges, edge_ptr):
-    """EgoMaps back from the flat arrays; directed edges keep their stored order."""
+    """EgoMaps back from the flat arrays; directed edges keep their stored order. Offsets,
+    feature ids and edge ends are checked first (ValueError names the first bad array)."""
+    n_nodes, n_edges = len(features), len(edges)
+    for name, ptr, total in (("node_ptr", node_ptr, n_nodes), ("edge_ptr", edge_ptr, n_edges)):
+        if ptr.ndim != 1 or len(ptr) < 1 or ptr[0] != 0 or ptr[-1] != total or (
+                np.diff(ptr) < 0).any():
+            raise ValueError(f"{name} is not a valid offset array")
+    if len(node_ptr) != len(edge_ptr) or boxes.shape != (n_nodes, 4) or edges.shape != (
+            n_edges, 2):
+        raise ValueError("array shapes disagree")
+    if n_nodes and not (0 <= features.min() and features.max() < N_FEATURES):
+        raise ValueError("feature ids out of range")
+    counts = np.repeat(np.diff(node_ptr), np.diff(edge_ptr))     # node count of each edge's map
+    if n_edges and ((edges < 0).any() or (edges >= counts[:, None]).any()):
+        raise ValueError("edges point past their map's nodes")
     maps = []
     per_label = N_SIZES * N_LOCATIONS
     for i in range(len(node_ptr) - 1):
@@ -149,38 +163,39 @@ def build(config, progress=True, chunk=500):
 
 
 def save(ds, path):
-    """Write atomically: a temporary file in the same folder, then rename."""
-    arrays = {"format_version": np.array(FORMAT_VERSION),
-              "config": np.array(json.dumps(asdict(ds.config))),
-              "places": np.array(json.dumps(ds.places.describe()))}
+    """Write a checksummed artifact (egoloc.fileio): config, places and simulator version in
+    its header, the flat maps as arrays. Sets ``ds.checksum``."""
+    from egoloc.workspace.world import SIM_VERSION
+    arrays = {}
     for name in SPLITS:
         split = getattr(ds, name)
         arrays[f"{name}_poses"] = split.poses
         arrays[f"{name}_y"] = split.y
         for k, v in _pack(split.maps).items():
             arrays[f"{name}_{k}"] = v
-    with atomic(path, ".npz") as tmp:
-        np.savez(tmp, **arrays)
+    ds.checksum = write_npz(path, "dataset", FORMAT_VERSION,
+                            {"dataset": asdict(ds.config), "places": ds.places.describe(),
+                             "sim_version": SIM_VERSION}, arrays)
 
 
-def load(path, ws=None):
-    """Read a dataset file; raises DatasetError naming what is wrong with it."""
+def load(path, ws=None, expect=None):
+    """Read and verify a dataset file: intact, of this simulator version and, with
+    ``expect`` (a DatasetConfig), made with exactly that config; DatasetError says what is
+    wrong and how to rebuild it."""
     from egoloc import workspace
     from egoloc.places import KMeansPlaces
+    from egoloc.workspace.world import SIM_VERSION
+    rebuild = f"delete {path} and rerun"
+    want = {"sim_version": SIM_VERSION}
+    if expect is not None:
+        want["dataset"] = asdict(expect)
     try:
-        with np.load(path, allow_pickle=False) as f:
-            files = dict(f)
-    except Exception as e:   # zipfile / format errors of a truncated or foreign file
-        raise DatasetError(f"{path} is not a readable egoloc dataset ({e}); delete it to "
-                           f"rebuild") from None
-    if "format_version" not in files or "config" not in files:
-        raise DatasetError(f"{path} is not an egoloc dataset (no format_version/config)")
-    if int(files["format_version"]) != FORMAT_VERSION:
-        raise DatasetError(f"{path} has format version {int(files['format_version'])}, this "
-                           f"egoloc reads {FORMAT_VERSION}; delete it to rebuild")
+        files, meta = read_npz(path, "dataset", FORMAT_VERSION, rebuild, want)
+    except ArtifactError as e:
+        raise DatasetError(str(e)) from None
     try:
-        config = DatasetConfig(**json.loads(str(files["config"])))
-        places_desc = json.loads(str(files["places"]))
+        config = DatasetConfig(**meta["config"]["dataset"])
+        places_desc = meta["config"]["places"]
         splits = {}
         for name in SPLITS:
             maps = _unpack(*(files[f"{name}_{k}"] for k in
@@ -195,9 +210,12 @@ def load(path, ws=None):
         else:
             places = make_places(ws or workspace.load(config.workspace), "grid", None,
                                  config.seed)
+        for name, split in splits.items():
+            if len(split.y) and (split.y.min() < 0 or split.y.max() >= places.n_classes):
+                raise ValueError(f"{name} class ids outside 0..{places.n_classes - 1}")
     except (KeyError, ValueError, TypeError) as e:
-        raise DatasetError(f"{path} is damaged or foreign ({e}); delete it to rebuild") from None
-    return Dataset(config, places, splits["train"], splits["test"])
+        raise DatasetError(f"{path} is damaged or foreign ({e}); {rebuild}") from None
+    return Dataset(config, places, splits["train"], splits["test"], meta["checksum"])
 
 
 def path_for(config, root="data"):
@@ -208,7 +226,7 @@ def get(config, root="data", progress=True):
     """The dataset for ``config``: loaded from ``data/`` when present, else built and saved."""
     path = path_for(config, root)
     if os.path.exists(path):
-        return load(path)
+        return load(path, expect=config)
     ds = build(config, progress=progress)
     save(ds, path)
     return ds

@@ -1,13 +1,138 @@
-"""Atomic file writing: write to a temporary file beside the target, then rename onto it."""
+"""Files: atomic writes, and artifacts that carry their config and a content checksum.
+
+Every file egoloc writes goes through ``atomic``: the content is written to a temporary
+file with a unique name in the target folder, renamed over the target when complete, and
+removed when anything fails, so a crash or Ctrl-C never leaves a half-written file and two
+writers never share a temporary name.
+
+Artifacts (datasets, classifiers, planners) are ``.npz`` files holding, beside their arrays, a
+``__meta__`` JSON string: kind, format version, the config that made them and a SHA-256
+checksum of that config and of every array (name, dtype, shape, bytes). ``read_npz`` verifies all of it and raises
+``ArtifactError``, one line naming the file, what is wrong and the command that rebuilds it.
+Loading never unpickles (``allow_pickle=False``).
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import json
 import os
-from contextlib import contextmanager
+import tempfile
+import zipfile
+
+import numpy as np
 
 
-@contextmanager
-def atomic(path, suffix=""):
-    """Yield a temporary path ``path.tmp<suffix>`` (suffix for writers that insist on an
-    extension, like np.savez) that replaces ``path`` when the block succeeds."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{suffix}"
-    yield tmp
-    os.replace(tmp, path)
+class ArtifactError(ValueError):
+    """A file that is damaged, foreign or stale; the message is one line for the user."""
+
+
+def check_output(path, what="output"):
+    """Fail early (before any work) when ``path`` cannot be written as a file: it is a folder,
+    its parent is a file, or the nearest existing parent folder is not writable."""
+    path = os.path.abspath(path)
+    if os.path.isdir(path):
+        raise ArtifactError(f"{what} {path} is a folder; give a file name")
+    parent = os.path.dirname(path)
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ArtifactError(f"cannot write {what} {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ArtifactError(f"cannot write {what} {path}: {parent} is not writable")
+
+
+def check_output_dir(path, what="output folder"):
+    """Fail early when ``path`` cannot be (created and) written as a folder."""
+    path = os.path.abspath(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ArtifactError(f"{what} {path} is a file, not a folder")
+    check_output(os.path.join(path, "probe"), what)
+
+
+@contextlib.contextmanager
+def atomic(path):
+    """Yield a unique temporary path beside ``path`` (same extension); on a clean exit it
+    replaces ``path``, on any exception it is removed."""
+    path = os.path.abspath(path)
+    if not os.path.basename(path):
+        raise ArtifactError(f"no file name in {path!r}")
+    folder = os.path.dirname(path)
+    os.makedirs(folder, exist_ok=True)
+    root, ext = os.path.splitext(os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{root}.", suffix=f".tmp{ext}", dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+def write_text(path, text):
+    with atomic(path) as tmp, open(tmp, "w") as f:
+        f.write(text)
+
+
+def write_json(path, obj):
+    write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def write_csv(path, rows):
+    """A list of dicts (same keys) as CSV."""
+    with atomic(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def checksum(arrays, config=None):
+    """SHA-256 hex digest of a JSON-able config (canonical form) and named arrays (sorted by
+    name, each with dtype and shape)."""
+    h = hashlib.sha256(json.dumps(config, sort_keys=True).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def write_npz(path, kind, version, config, arrays):
+    """An artifact: ``arrays`` plus __meta__ = {kind, version, config, checksum}; returns
+    the checksum."""
+    digest = checksum(arrays, config)
+    meta = json.dumps({"kind": kind, "version": version, "config": config,
+                       "checksum": digest}, sort_keys=True)
+    with atomic(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, __meta__=np.array(meta), **arrays)
+    return digest
+
+
+def read_npz(path, kind, version, rebuild, expect=None):
+    """(arrays dict, meta) of an artifact written by ``write_npz``, verified: readable, the
+    right kind and version, an intact checksum, and config values equal to ``expect`` (a dict
+    of the fields that must match). ``rebuild`` is the command named in the error."""
+    fix = f"; rebuild it with `{rebuild}`"
+    if not os.path.isfile(path):
+        raise ArtifactError(f"{path} not found{fix}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except (OSError, ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile) as e:
+        raise ArtifactError(f"{path} is damaged or not an egoloc {kind} ({type(e).__name__})"
+                            f"{fix}") from None
+    if meta.get("kind") != kind or meta.get("version") != version:
+        raise ArtifactError(f"{path} is a {meta.get('kind')} of format {meta.get('version')}, "
+                            f"not a {kind} of format {version}{fix}")
+    if checksum(arrays, meta.get("config")) != meta.get("checksum"):
+        raise ArtifactError(f"{path} is damaged (content checksum mismatch){fix}")
+    for key, want in (expect or {}).items():
+        have = (meta.get("config") or {}).get(key)
+        if have != want:
+            raise ArtifactError(f"{path} was made with {key}={have!r}, not {want!r}{fix}")
+    return arrays, meta

@@ -14,9 +14,11 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm.auto import tqdm
 
+from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_FEATURES, EgoMap
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact (was torch.save)
+KIND = "classifier/gcn"
 READOUTS = {"mean": 1, "sum+mean": 2}  # readout -> pooled width in units of hidden
 
 
@@ -204,18 +206,28 @@ class GCNClassifier:
         out[[m.n_nodes == 0 for m in maps]] = 0.0
         return out
 
-    def save(self, path) -> None:
-        torch.save({"format_version": FORMAT_VERSION, "config": asdict(self.config),
-                    "state_dict": self.model_.state_dict(), "extra": self.extra}, path)
+    def save(self, path, provenance=None) -> str:
+        """Write config, weights and ``extra`` as a checksummed artifact (egoloc.fileio) with
+        ``provenance``; returns its checksum."""
+        arrays = {f"state.{k}": v.detach().cpu().numpy()
+                  for k, v in self.model_.state_dict().items()}
+        return write_npz(path, KIND, FORMAT_VERSION,
+                         {"model": asdict(self.config), "extra": self.extra,
+                          **(provenance or {})}, arrays)
 
     @classmethod
-    def load(cls, path) -> "GCNClassifier":
-        ckpt = torch.load(path, weights_only=True, map_location="cpu")
-        if ckpt["format_version"] != FORMAT_VERSION:
-            raise ValueError(f"{path}: format version {ckpt['format_version']}, "
-                             f"expected {FORMAT_VERSION}")
-        config = GCNConfig(**ckpt["config"])
-        model = _build(config)
-        model.load_state_dict(ckpt["state_dict"])
-        return cls(config, progress=False, extra=ckpt["extra"])._set_model(model)
+    def load(cls, path, expect=None, rebuild="egoloc train") -> "GCNClassifier":
+        """A classifier written by ``save``, verified (``expect``: provenance it must carry)."""
+        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, rebuild, expect)
+        try:
+            config = GCNConfig(**meta["config"]["model"])
+            model = _build(config)
+            model.load_state_dict({k.removeprefix("state."): torch.from_numpy(v)
+                                   for k, v in arrays.items()})
+            clf = cls(config, progress=False, extra=meta["config"]["extra"])._set_model(model)
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise ArtifactError(f"{path} holds an inconsistent GCN ({type(e).__name__}); "
+                                f"rebuild it with `{rebuild}`") from None
+        clf.checksum_ = meta["checksum"]
+        return clf
 

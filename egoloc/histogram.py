@@ -6,9 +6,11 @@ class by its best cosine similarity to that class's training views.
 """
 import numpy as np
 
+from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_LABELS, EgoMap
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
+KIND = "classifier/histogram"
 N_BINS = N_LABELS ** 3
 NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
 
@@ -45,8 +47,12 @@ class HistogramClassifier:
         return self._set(desc, y)
 
     def _set(self, desc, y):
-        self.train_desc_ = np.asarray(desc, np.float32)
-        self.train_y_ = np.asarray(y, np.int64)
+        desc, y = np.asarray(desc, np.float32), np.asarray(y, np.int64)
+        if desc.ndim != 2 or desc.shape[1] != N_BINS or y.shape != (len(desc),) or (
+                len(y) and (y.min() < 0 or y.max() >= self.n_classes)):
+            raise ValueError(f"descriptors must be (n, {N_BINS}) with n labels in "
+                             f"0..{self.n_classes - 1}")
+        self.train_desc_, self.train_y_ = desc, y
         order = np.argsort(self.train_y_, kind="stable")
         self._sorted_t = np.ascontiguousarray(self.train_desc_[order].T)  # (1000, n) by class
         self._classes, self._starts = np.unique(self.train_y_[order], return_index=True)
@@ -81,16 +87,22 @@ class HistogramClassifier:
         out[~desc.any(axis=1)] = 0.0  # an empty view ranks every class equally
         return out
 
-    def save(self, path) -> None:
-        """Write an .npz (no pickles) holding the training set and a format version."""
-        with open(path, "wb") as f:
-            np.savez(f, format_version=FORMAT_VERSION, n_classes=self.n_classes,
-                     train_desc=self.train_desc_, train_y=self.train_y_)
+    def save(self, path, provenance=None) -> str:
+        """Write the training set as a checksummed artifact (egoloc.fileio) with
+        ``provenance``; returns its checksum."""
+        return write_npz(path, KIND, FORMAT_VERSION,
+                         {"n_classes": self.n_classes, **(provenance or {})},
+                         {"train_desc": self.train_desc_, "train_y": self.train_y_})
 
     @classmethod
-    def load(cls, path) -> "HistogramClassifier":
-        with np.load(path, allow_pickle=False) as z:
-            if int(z["format_version"]) != FORMAT_VERSION:
-                raise ValueError(f"{path}: format version {int(z['format_version'])}, "
-                                 f"expected {FORMAT_VERSION}")
-            return cls(int(z["n_classes"]))._set(z["train_desc"], z["train_y"])
+    def load(cls, path, expect=None, rebuild="egoloc train") -> "HistogramClassifier":
+        """A classifier written by ``save``, verified (``expect``: provenance it must carry)."""
+        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, rebuild, expect)
+        try:
+            clf = cls(int(meta["config"]["n_classes"]))._set(arrays["train_desc"],
+                                                             arrays["train_y"])
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise ArtifactError(f"{path} holds an inconsistent histogram model ({e}); rebuild "
+                                f"it with `{rebuild}`") from None
+        clf.checksum_ = meta["checksum"]
+        return clf

@@ -48,7 +48,9 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
-FORMAT_VERSION = 1
+from egoloc.fileio import ArtifactError, read_npz, write_npz
+
+FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
 _MAX_M = 20  # M * lcm(1..M)^2 must fit in int64
 
 
@@ -320,9 +322,10 @@ class NNQPlanner:
         """Bulk insert: words (n, m) int32 (word per rank), actions (n,), q (n,)."""
         words = np.ascontiguousarray(words, dtype=np.int32)
         actions = np.ascontiguousarray(actions, dtype=np.int32)
+        q = np.ascontiguousarray(q, dtype=np.float64)
         n = words.shape[0]
-        if words.shape != (n, self.m) or actions.shape != (n,):
-            raise ValueError("words must be (n, m) and actions (n,)")
+        if words.shape != (n, self.m) or actions.shape != (n,) or q.shape != (n,):
+            raise ValueError("words must be (n, m), actions and q (n,)")
         if n and not (0 <= actions.min() and actions.max() < self.n_actions
                       and 0 <= words.min() and words.max() < self.n_classes):
             raise ValueError("action or word id out of range")
@@ -397,23 +400,30 @@ class NNQPlanner:
         """(n_actions, K) int64: entries a query scans in each (action, word) posting."""
         return np.minimum(self._index.post_count, self.posting_cap)
 
-    def save(self, path):
-        """Write params, triplets and RNG state to an .npz (np.savez, no pickle)."""
+    def save(self, path, provenance=None):
+        """Write the planner (params, triplets, RNG state) as a checksummed artifact; the
+        ``provenance`` dict (e.g. the classifier's checksum) is stored with it and can be
+        required at ``load``. Returns the file's checksum."""
         n = self._n
-        np.savez(path, format_version=np.int64(FORMAT_VERSION),
-                 params=np.array(json.dumps(self.get_params())),
-                 rng_state=np.array(json.dumps(self._rng.bit_generator.state)),
-                 words=self._words[:n], actions=self._action[:n], q=self._q[:n])
+        config = {"params": self.get_params(), "rng_state": self._rng.bit_generator.state,
+                  **(provenance or {})}
+        return write_npz(path, "planner", FORMAT_VERSION, config,
+                         {"words": self._words[:n], "actions": self._action[:n],
+                          "q": self._q[:n]})
 
     @classmethod
-    def load(cls, path):
-        """Planner saved by `save`; the index is rebuilt by re-inserting items in id order."""
-        with np.load(path, allow_pickle=False) as f:
-            version = int(f["format_version"])
-            if version != FORMAT_VERSION:
-                raise ValueError(f"planner format {version}, expected {FORMAT_VERSION}")
-            planner = cls(**json.loads(str(f["params"])))
-            planner.add_items(f["words"], f["actions"], f["q"])
-            planner._rng.bit_generator.state = json.loads(str(f["rng_state"]))
+    def load(cls, path, expect=None, rebuild="make reproduce"):
+        """Planner saved by `save`, verified (``expect``: provenance values it must carry);
+        the index is rebuilt by re-inserting items in id order."""
+        arrays, meta = read_npz(path, "planner", FORMAT_VERSION, rebuild, expect)
+        config = meta["config"]
+        try:
+            planner = cls(**config["params"])
+            planner.add_items(arrays["words"], arrays["actions"], arrays["q"])
+            planner._rng.bit_generator.state = config["rng_state"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ArtifactError(f"{path} holds an inconsistent planner ({e}); rebuild it with "
+                                f"`{rebuild}`") from None
+        planner.checksum_ = meta["checksum"]
         return planner
 

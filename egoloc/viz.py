@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
+from egoloc.fileio import atomic  # noqa: E402
 from egoloc.labels import LABEL_COLORS, LABEL_ID, LABELS  # noqa: E402
 from egoloc.workspace.render import colorize  # noqa: E402
 
@@ -55,13 +56,14 @@ def label_legend(fig, labels=None, **kw):
 
 
 def save(fig, path, dpi=120):
-    """Write a figure atomically (temp file, then rename) and close it."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext or '.png'}"
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    os.replace(tmp, path)
+    """Write a figure atomically (``fileio.atomic``; PNG unless the name says otherwise) and
+    close it."""
+    try:
+        with atomic(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight",
+                        format=os.path.splitext(path)[1][1:] or "png")
+    finally:
+        plt.close(fig)
 
 
 def map_figure(ws, path, poses=None):

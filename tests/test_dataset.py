@@ -33,11 +33,11 @@ def test_truncated_or_foreign_files_are_refused(small, tmp_path):
     data = open(dataset.path_for(cfg, str(root)), "rb").read()
     bad = tmp_path / "cut.npz"
     bad.write_bytes(data[: len(data) // 2])
-    with pytest.raises(dataset.DatasetError, match="not a readable egoloc dataset"):
+    with pytest.raises(dataset.DatasetError, match="damaged or not an egoloc dataset"):
         dataset.load(str(bad))
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, a=np.zeros(3))
-    with pytest.raises(dataset.DatasetError, match="not an egoloc dataset"):
+    with pytest.raises(dataset.DatasetError, match="damaged or not an egoloc dataset"):
         dataset.load(str(foreign))
 
 

@@ -1,10 +1,12 @@
+import json
+
 import numpy as np
 import pytest
 import torch
 
 from egoloc.gcn import GCN, GCNClassifier, GCNConfig, GCNLayer, collate, train_gcn
 from egoloc.rrpf import reciprocal_ranks
-from egoloc.scene_graph import EgoMap
+from egoloc.scene_graph import N_FEATURES, EgoMap
 
 
 def random_map(rng, n, p=0.3):
@@ -130,10 +132,14 @@ def test_checkpoint_round_trip(clf, tmp_path):
     rng = np.random.default_rng(5)
     maps = [random_map(rng, n) for n in (4, 10)]
     clf.extra = {"partition": "grid", "cell_m": 2.0, "sizes": [1, 2]}
-    clf.save(tmp_path / "gcn.pt")
-    raw = torch.load(tmp_path / "gcn.pt", weights_only=True)
-    assert raw["format_version"] == 1 and raw["config"]["hidden"] == 16
-    back = GCNClassifier.load(tmp_path / "gcn.pt")
+    digest = clf.save(tmp_path / "gcn.npz", {"workspace": "ws801"})
+    with np.load(tmp_path / "gcn.npz", allow_pickle=False) as raw:
+        meta = json.loads(str(raw["__meta__"]))
+        assert raw["state.conv1.weight"].shape == (N_FEATURES, 16)
+    assert meta["version"] == 2 and meta["config"]["model"]["hidden"] == 16
+    assert meta["checksum"] == digest
+    back = GCNClassifier.load(tmp_path / "gcn.npz", expect={"workspace": "ws801"})
+    assert back.checksum_ == digest
     assert back.config == clf.config and back.extra == clf.extra
     np.testing.assert_array_equal(back.scores_batch(maps), clf.scores_batch(maps))
     np.testing.assert_array_equal(back.scores(maps[1]), clf.scores(maps[1]))

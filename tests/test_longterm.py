@@ -22,7 +22,7 @@ def test_walk_metrics_add_up(presets, tmp_path):
         [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
     path = classifiers.model_path("ws806", "histogram", root=str(tmp_path / "train"))
     os.makedirs(os.path.dirname(path))
-    clf.save(path)
+    clf.save(path, classifiers.provenance("ws806", "grid", "none"))
     cfg = longterm.LongtermConfig("ws806", "histogram", n_train_episodes=30, n_eval_episodes=12,
                                   n_particles=500)
     out = tmp_path / "lt"

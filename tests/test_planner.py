@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -156,9 +158,11 @@ def test_save_load_round_trip(tmp_path):
     assert after[0] == after[1]
     with np.load(path) as f:
         fields = dict(f)
-    fields["format_version"] = np.int64(99)
+    meta = json.loads(str(fields["__meta__"]))
+    meta["version"] = 99
+    fields["__meta__"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "future.npz", **fields)
-    with pytest.raises(ValueError, match="format"):
+    with pytest.raises(ValueError, match="format 99, not a planner of format 2"):
         NNQPlanner.load(tmp_path / "future.npz")
 
 

@@ -15,8 +15,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from egoloc.experiments.common import (make_robot, start_poses, stream, write_csv, write_json,
-                                       write_text)
+from egoloc.experiments.common import make_robot, start_poses, stream
+from egoloc.fileio import write_csv, write_json, write_text
 
 
 ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")

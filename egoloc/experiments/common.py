@@ -2,14 +2,11 @@
 worker set-up and the statistics of the reports."""
 from __future__ import annotations
 
-import csv
-import json
 import math
 import os
 
 import numpy as np
 
-from egoloc.fileio import atomic
 
 # Bump when the method (filter, planner, episode loop) changes what a run measures. Every run's
 # metrics record it with the simulator version, so results of different versions never mix.
@@ -47,6 +44,22 @@ def planner_path(table1_dir, ws_name, clf_name):
     return os.path.join(table1_dir, "planners", f"{ws_name}-{clf_name}.npz")
 
 
+def planner_provenance(ws_name, clf):
+    """What a Table 1 planner must agree with: its workspace, the exact classifier it learnt
+    from (checksum) and the simulator and method versions."""
+    return {"workspace": ws_name, "classifier_checksum": clf.checksum_, **results_version()}
+
+
+def load_planner(table1_dir, ws_name, clf_name, clf):
+    """The Table 1 planner of (workspace, classifier), verified against ``clf``: a planner
+    trained on another classifier (retrained since) or by another version is refused."""
+    from egoloc.planner import NNQPlanner
+    path = planner_path(table1_dir, ws_name, clf_name)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no trained planner at {path}; run `make reproduce` first")
+    return NNQPlanner.load(path, planner_provenance(ws_name, clf), "make reproduce")
+
+
 def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=0,
                runs_root="runs/train", planner=None, unstick=False):
     """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
@@ -74,27 +87,6 @@ def init_worker():
     from numba import config as numba_config, set_num_threads
     torch.set_num_threads(1)
     set_num_threads(1) if numba_config.NUMBA_NUM_THREADS > 1 else None
-
-
-def write_json(path, obj):
-    """Write JSON atomically (sorted keys, indent 2)."""
-    with atomic(path) as tmp, open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True)
-        f.write("\n")
-
-
-def write_text(path, text):
-    """Write a text file atomically."""
-    with atomic(path) as tmp, open(tmp, "w") as f:
-        f.write(text)
-
-
-def write_csv(path, rows):
-    """Write a list of dicts (same keys) as CSV atomically."""
-    with atomic(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
 
 
 def wilson(k, n, z=1.96):

@@ -8,7 +8,8 @@ import numpy as np
 
 from egoloc import classifiers, dataset
 from egoloc.classifiers import NAMES as CLASSIFIERS
-from egoloc.experiments.common import topk_accuracy, write_json, write_text
+from egoloc.experiments.common import topk_accuracy
+from egoloc.fileio import write_json, write_text
 from egoloc.experiments.train import TrainConfig
 
 

@@ -22,7 +22,8 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from egoloc.experiments import train
-from egoloc.experiments.common import make_robot, stream, write_csv, write_json
+from egoloc.experiments.common import make_robot, stream
+from egoloc.fileio import write_csv, write_json
 
 PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
 

@@ -29,9 +29,9 @@ from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import TABLE1_ACTIONS
-from egoloc.experiments.common import (init_worker, make_robot, mcnemar_p, planner_path,
-                                       results_version,
-                                       start_poses, stream, wilson, write_json, write_text)
+from egoloc.experiments.common import (init_worker, load_planner, make_robot, mcnemar_p,
+                                       planner_path, results_version, start_poses, stream, wilson)
+from egoloc.fileio import write_json, write_text
 from egoloc.planner import NNQPlanner
 
 
@@ -113,7 +113,7 @@ def _job(cfg, clf_name, policy, runs_root, table1_dir):
     elif policy.startswith("always "):
         robot.planner = FixedAction(int(policy.split()[1]))
     elif policy == "table1":
-        robot.planner = NNQPlanner.load(planner_path(table1_dir, cfg.workspace, clf_name))
+        robot.planner = load_planner(table1_dir, cfg.workspace, clf_name, robot.classifier)
     else:
         kw = {"m": 1} if policy == "blind" else {RETRAINED[policy[0]]: int(policy[2:])}
         fresh = NNQPlanner(n_actions, n_classes, seed=cfg.seed, **kw)
@@ -194,10 +194,13 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
     returns study.md's text. Needs the planners of a Table 1 run in ``table1_dir``."""
     from egoloc import workspace
     workspace.load(cfg.workspace)              # an unknown name fails before any work
-    for clf in cfg.classifiers:
+    from egoloc import classifiers
+    for clf in cfg.classifiers:            # every input verified before any work starts
         if not os.path.exists(planner_path(table1_dir, cfg.workspace, clf)):
             raise FileNotFoundError(f"no Table 1 planner for {cfg.workspace} {clf} under "
                                     f"{table1_dir}; run `make reproduce` first")
+        load_planner(table1_dir, cfg.workspace, clf,
+                     classifiers.load(cfg.workspace, clf, root=runs_root))
     out = out or os.path.join("runs", "policy_study", cfg.workspace)
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first

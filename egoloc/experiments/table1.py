@@ -20,10 +20,10 @@ from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import MODES, TABLE1_ACTIONS
-from egoloc.experiments.common import (init_worker, make_robot, mcnemar_p, planner_path,
-                                       results_version, start_poses,
-                                       stream, wilson, write_csv, write_json, write_text)
-from egoloc.fileio import atomic
+from egoloc.experiments.common import (init_worker, load_planner, make_robot, mcnemar_p,
+                                       planner_path, planner_provenance, results_version,
+                                       start_poses, stream, wilson)
+from egoloc.fileio import write_csv, write_json, write_text
 
 PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
     ("gcn", "active"): (67.8, 69.2, 68.3, 68.8, 61.6),
@@ -103,8 +103,7 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
                             episode_index=i, learn=True)
         train_success.append(res.success)
     train_s = time.perf_counter() - t0
-    with atomic(planner_path(out, ws_name, clf_name), ".npz") as tmp:
-        planner.save(tmp)
+    planner.save(planner_path(out, ws_name, clf_name), planner_provenance(ws_name, robot.classifier))
     rows = []
     for mode in cfg.modes:
         for i in range(cfg.n_test_episodes):
@@ -273,11 +272,7 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{e} (or `make reproduce`, which trains everything)") from None
     if mode == "active":
-        path = planner_path(table1_dir, ws_name, clf_name)
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"no trained planner at {path}; run `make reproduce` first")
-        from egoloc.planner import NNQPlanner
-        robot.planner = NNQPlanner.load(path)
+        robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
     ws = robot.ws
     start, rng = test_episode(ws, cfg, index)
     res = robot.episode(start, mode, rng, record=True)

@@ -6,7 +6,8 @@ import time
 from dataclasses import asdict, dataclass
 
 from egoloc import classifiers, dataset
-from egoloc.experiments.common import topk_accuracy, write_json
+from egoloc.experiments.common import topk_accuracy
+from egoloc.fileio import write_json
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,9 @@ def run(config, root="runs/train", data_root="data", progress=True):
                "train_seconds": train_s}
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     classifiers.save(clf, classifiers.model_path(config.workspace, config.classifier,
-                                                 config.classes, root))
+                                                 config.classes, root),
+                     {**classifiers.provenance(config.workspace, config.classes, ds.checksum),
+                      "train_config": asdict(config)})
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "metrics.json"), metrics)
     return metrics
