@@ -6,8 +6,10 @@ export MPLBACKEND := Agg
 
 .PHONY: venv test test-all demo reproduce bench clean
 
-# make reproduce QUICK=1: the smoke version (small datasets and episode counts)
+# make reproduce QUICK=1: the smoke version (small datasets and episode counts);
+# FORCE=1 replaces results that were made with other settings
 QUICK ?=
+FORCE ?=
 
 venv: .venv/.installed
 
@@ -28,7 +30,7 @@ demo: venv
 	$(PY) -m egoloc demo -o runs/demo
 
 reproduce: venv
-	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick)
+	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick) $(if $(filter 1 yes true,$(FORCE)),--force)
 
 bench: venv
 	$(PY) -m egoloc bench

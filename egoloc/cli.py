@@ -1,7 +1,14 @@
-"""Command line: ``egoloc <command> ...`` (also ``python -m egoloc``)."""
+"""Command line: ``egoloc <command> ...`` (also ``python -m egoloc``).
+
+Every failure to read or write a file, every damaged input and every bad parameter is one line
+on stderr and exit status 2 (``--debug`` shows the traceback); Ctrl-C is one line and 130.
+Sizes, seeds and noise levels have upper bounds (``LIMITS``), checked when the arguments are
+parsed, before any work.
+"""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
@@ -11,15 +18,61 @@ from egoloc.experiments.longterm import LongtermConfig
 from egoloc.experiments.policy_study import StudyConfig
 from egoloc.experiments.table1 import Table1Config
 from egoloc.experiments.train import TrainConfig
+from egoloc.fileio import check_output, check_output_dir
 
 DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
+# (lowest, highest) value of each kind of integer option; a seed seeds a generator and is
+# never a loop count, an episode index is checked against the run it replays
+LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
+          "epochs": (1, 1000), "workers": (1, 256), "index": (0, 999_999)}
+KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
+        "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
+        "epochs": "epochs", "workers": "workers"}
 
 
-def _count(text):
-    """argparse type: an integer >= 0 (seeds, sizes)."""
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+class _ParseError(Exception):
+    """A bad command line, already phrased as the one line to print."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad command line in one line (no usage block)."""
+
+    def error(self, message):
+        raise _ParseError(f"{self.prog}: error: {message} (see `{self.prog} --help`)")
+
+
+def _bounded(kind):
+    """argparse type: an integer within LIMITS[kind]."""
+    lo, hi = LIMITS[kind]
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in {lo}..{hi:,}, got {value}")
+        return value
+    return parse
+
+
+def _finite(text):
+    """argparse type: a finite float."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def _noise_level(text):
+    from egoloc.workspace.noise import MAX_LEVEL
+    value = _finite(text)
+    if not 0 <= value <= MAX_LEVEL:
+        raise argparse.ArgumentTypeError(f"must be a level in 0..{MAX_LEVEL:g} (0 = clean, "
+                                         f"1 = PSPNet-like), got {value:g}")
     return value
 
 
@@ -27,8 +80,9 @@ def _field(parser, flag, cls, name, **kw):
     """An option for field ``name`` of config dataclass ``cls``, with its default."""
     default = getattr(cls, name)
     if isinstance(default, int) and not isinstance(default, bool) and "choices" not in kw:
-        kw.setdefault("type", _count)
+        kw.setdefault("type", _bounded(KIND[name]))
     parser.add_argument(flag, dest=name, default=default, **kw)
+
 
 
 def _config(cls, args, *names):
@@ -38,21 +92,25 @@ def _config(cls, args, *names):
 
 def cmd_workspace_show(args):
     from egoloc.experiments import demo
+    check_output(args.output)
     return demo.show(args.name, args.output)
 
 
 def cmd_render(args):
     from egoloc.experiments import demo
+    check_output(args.output)
     return demo.render(args.name, args.pose, args.output, args.noise, args.rgb, args.seed)
 
 
 def cmd_demo(args):
     from egoloc.experiments import demo
+    check_output_dir(args.output)
     return demo.main(args.output, args.seed)
 
 
 def cmd_dataset(args):
     from egoloc import dataset
+    check_output_dir(args.root, "dataset folder")
     return dataset.main(_config(DatasetConfig, args, "workspace", "n_train", "n_test", "seed",
                                 "classes"), root=args.root)
 
@@ -60,18 +118,22 @@ def cmd_dataset(args):
 def cmd_train(args):
     from egoloc.experiments import train
     return train.main(_config(TrainConfig, args, "workspace", "classifier", "classes", "n_train",
-                              "n_test", "seed", "epochs"), root=args.runs, data_root=args.root)
+                              "n_test", "seed", "epochs"), root=args.runs, data_root=args.root,
+                      force=args.force)
 
 
 def cmd_episode(args):
     from egoloc.experiments import table1
+    if args.viz:
+        check_output(args.viz)
     return table1.episode(args.workspace, args.mode, args.classifier, args.seed, args.runs,
                           args.table1, args.viz)
 
 
 def cmd_reproduce(args):
     from egoloc.experiments import table1
-    return table1.main(args.quick, args.workers)
+    return table1.main(args.quick, args.workers, args.workspaces.split(","), args.out,
+                       args.force)
 
 
 def cmd_longterm(args):
@@ -79,23 +141,24 @@ def cmd_longterm(args):
     args.unstick = not args.no_unstick
     return longterm.main(_config(LongtermConfig, args, "workspace", "classifier",
                                  "n_train_episodes", "n_eval_episodes", "unstick", "seed"),
-                         runs_root=args.runs)
+                         runs_root=args.runs, out=args.out, force=args.force)
 
 
 def cmd_study(args):
     from egoloc.experiments import policy_study
     return policy_study.run(_config(StudyConfig, args, "workspace", "n_val_episodes",
-                                    "n_train_episodes"), runs_root=args.runs,
-                            table1_dir=args.table1)
+                                    "n_train_episodes"), out=args.out, runs_root=args.runs,
+                            table1_dir=args.table1, force=args.force)
 
 
 def cmd_bench(args):
     from egoloc.experiments import bench
-    return bench.main()
+    return bench.main(args.out)
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="egoloc", description=__doc__)
+    p = _Parser(prog="egoloc", description=__doc__)
+    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = p.add_subparsers(dest="command", required=True)
     views = "training views", "test views"
 
@@ -108,11 +171,12 @@ def build_parser():
 
     r = sub.add_parser("render", help="render the semantic view of a pose")
     r.add_argument("name")
-    r.add_argument("--pose", nargs=3, type=float, required=True, metavar=("X", "Y", "DEG"))
+    r.add_argument("--pose", nargs=3, type=_finite, required=True, metavar=("X", "Y", "DEG"))
     r.add_argument("-o", "--output", default="view.png")
-    r.add_argument("--noise", type=float, default=0.0, help="segmentation noise level (1 = default)")
+    r.add_argument("--noise", type=_noise_level, default=0.0,
+                   help="segmentation noise level (1 = default)")
     r.add_argument("--rgb", action="store_true", help="shaded colour picture instead of labels")
-    r.add_argument("--seed", type=_count, default=0)
+    r.add_argument("--seed", type=_bounded("seed"), default=0)
     r.set_defaults(func=cmd_render)
 
     ds = sub.add_parser("dataset", help="perceived ego-maps of random poses -> data/WS/")
@@ -134,13 +198,16 @@ def build_parser():
     _field(t, "--seed", TrainConfig, "seed")
     t.add_argument("--root", default=DATA, help="dataset folder")
     t.add_argument("--runs", default=TRAINED, help="output folder")
+    t.add_argument("--force", action="store_true",
+                   help="replace a classifier trained with other settings")
     t.set_defaults(func=cmd_train)
 
     ep = sub.add_parser("episode", help="run and draw one test episode")
     ep.add_argument("workspace", metavar="name")
     ep.add_argument("--mode", choices=MODES, default=MODES[0])
     ep.add_argument("--classifier", choices=CLASSIFIERS, default=CLASSIFIERS[0])
-    ep.add_argument("--seed", type=_count, default=0, help="test-episode index (as in Table 1)")
+    ep.add_argument("--seed", type=_bounded("index"), default=0,
+                    help="test-episode index (as in Table 1), below its number of test episodes")
     ep.add_argument("--viz", metavar="PNG", help="draw the episode (paper's Fig. 6)")
     ep.add_argument("--runs", default=TRAINED, help="trained classifiers")
     ep.add_argument("--table1", default=TABLE1, help="trained planners")
@@ -149,6 +216,11 @@ def build_parser():
     rp = sub.add_parser("reproduce", help="the paper's Table 1 -> runs/table1/")
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
     _field(rp, "--workers", Table1Config, "workers", help="worker processes")
+    rp.add_argument("--workspaces", default=",".join(Table1Config.workspaces),
+                    help="comma-separated presets")
+    rp.add_argument("--out", help="folder for Table 1 (default runs/table1[-quick])")
+    rp.add_argument("--force", action="store_true",
+                    help="replace results made with other settings")
     rp.set_defaults(func=cmd_reproduce)
 
     lt = sub.add_parser("longterm", help="planner training on one continuous walk")
@@ -159,6 +231,9 @@ def build_parser():
     lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
     _field(lt, "--seed", LongtermConfig, "seed")
     lt.add_argument("--runs", default=TRAINED, help="trained classifiers")
+    lt.add_argument("--out", help="folder for the walk (default runs/longterm/WS[-no-unstick])")
+    lt.add_argument("--force", action="store_true",
+                    help="replace a walk made with other settings")
     lt.set_defaults(func=cmd_longterm)
 
     st = sub.add_parser("study", help="why the planner helps (validation episodes) "
@@ -168,26 +243,57 @@ def build_parser():
     _field(st, "--train-episodes", StudyConfig, "n_train_episodes")
     st.add_argument("--runs", default=TRAINED, help="trained classifiers")
     st.add_argument("--table1", default=TABLE1, help="Table 1's planners")
+    st.add_argument("--out", help="folder for the study (default runs/policy_study/WS)")
+    st.add_argument("--force", action="store_true",
+                    help="replace a study made with other settings")
     st.set_defaults(func=cmd_study)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
+    b.add_argument("--out", default="runs/bench", help="folder for the benchmark")
     b.set_defaults(func=cmd_bench)
 
     d = sub.add_parser("demo", help="maps and views of the five presets")
     d.add_argument("-o", "--output", default="runs/demo")
-    d.add_argument("--seed", type=_count, default=0)
+    d.add_argument("--seed", type=_bounded("seed"), default=0)
     d.set_defaults(func=cmd_demo)
     return p
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except _ParseError as e:
+        print(e, file=sys.stderr)
+        return 2
     try:
         print(args.func(args))
-    except (ValueError, FileNotFoundError) as e:   # bad parameters or files
-        print(f"egoloc {args.command}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"egoloc {args.command}: interrupted; no half-written file was kept",
+              file=sys.stderr)
+        return 130
+    except SystemError as e:       # Ctrl-C inside a Numba kernel surfaces as SystemError
+        if not isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
+            raise
+        print(f"egoloc {args.command}: interrupted; no half-written file was kept",
+              file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as e:   # bad parameters, damaged or unwritable files
+        if args.debug:
+            raise
+        print(f"egoloc {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     return 0
+
+
+def _one_line(e):
+    """An error as one line: OSErrors name their file, every message loses its newlines."""
+    if isinstance(e, OSError) and e.filename and not isinstance(e, FileNotFoundError):
+        text = f"cannot access {e.filename}: {e.strerror}"
+    elif isinstance(e, FileNotFoundError) and e.filename:
+        text = f"{e.filename}: no such file or folder"
+    else:
+        text = str(e)
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":

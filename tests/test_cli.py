@@ -6,8 +6,8 @@ from egoloc.cli import main
 @pytest.mark.parametrize("argv, message", [
     (["render", "ws999", "--pose", "1", "1", "0"], "presets are ws800"),
     (["render", "ws801", "--pose", "0", "0", "0"], "not in free space"),
-    (["render", "ws801", "--pose", "5", "3", "90", "--noise", "-1"], "level >= 0"),
-    (["train", "ws801", "--epochs", "0"], "epochs must be >= 1"),
+    (["render", "ws801", "--pose", "5", "3", "90", "--noise", "-1"], "level in 0..4"),
+    (["train", "ws801", "--epochs", "0"], "must be an integer in 1..1,000"),
     (["longterm", "nowhere"], "unknown workspace"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
@@ -17,9 +17,9 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
 
 
 def test_negative_seed_is_refused_by_the_parser(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["dataset", "ws801", "--seed", "-1"])
-    assert e.value.code == 2 and ">= 0" in capsys.readouterr().err
+    assert main(["dataset", "ws801", "--seed", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "in 0..4,294,967,295" in err and len(err.strip().splitlines()) == 1
 
 
 def test_missing_trained_models_say_which_command_makes_them(capsys, tmp_path):

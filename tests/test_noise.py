@@ -79,7 +79,7 @@ def test_confusions_are_plausible():
     assert conf[L["tv"], L["other"]] > 20 * (conf[L["tv"], L["bed"]] + 1)
 
 
-@pytest.mark.parametrize("level", [-0.1, float("nan")])
+@pytest.mark.parametrize("level", [-0.1, float("nan"), 4.5, float("inf")])
 def test_bad_level_is_refused(level):
-    with pytest.raises(ValueError, match=">= 0"):
+    with pytest.raises(ValueError, match="in 0..4"):
         SegmentationNoise(level)

@@ -304,6 +304,8 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     return md
 
 
-def main():
-    """``egoloc bench``: the whole benchmark; returns summary.md's text."""
-    return run()
+def main(out="runs/bench"):
+    """``egoloc bench``: the whole benchmark into ``out``; returns summary.md's text."""
+    from egoloc.fileio import check_output_dir
+    check_output_dir(out)
+    return run(out=out)

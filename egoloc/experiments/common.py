@@ -44,6 +44,31 @@ def planner_path(table1_dir, ws_name, clf_name):
     return os.path.join(table1_dir, "planners", f"{ws_name}-{clf_name}.npz")
 
 
+def claim_output(out, config, force=False, ignore=()):
+    """Make sure folder ``out`` may take the results of ``config`` (a dataclass): it must be
+    writable, and results already there must have been made with the same settings (fields in
+    ``ignore`` aside) unless ``force``. Checked before any work starts."""
+    import json
+    from dataclasses import asdict
+    from egoloc.fileio import ArtifactError, check_output_dir
+    check_output_dir(out)
+    path = os.path.join(out, "config.json")
+    if force or not os.path.exists(path):
+        return
+    new = json.loads(json.dumps(asdict(config)))
+    try:
+        with open(path) as f:
+            old = json.load(f)
+    except (OSError, ValueError):
+        raise ArtifactError(f"{path} is damaged; pass --force to replace the results in {out}")
+    differ = [k for k in sorted(set(old) | set(new))
+              if k not in ignore and old.get(k) != new.get(k)]
+    if differ:
+        shown = ", ".join(f"{k}={old.get(k)!r} (now {new.get(k)!r})" for k in differ[:3])
+        raise ArtifactError(f"{out} holds results made with other settings: {shown}; pass "
+                            f"--force to replace them or --out DIR to keep both")
+
+
 def planner_provenance(ws_name, clf):
     """What a Table 1 planner must agree with: its workspace, the exact classifier it learnt
     from (checksum) and the simulator and method versions."""

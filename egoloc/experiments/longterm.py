@@ -22,9 +22,10 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from egoloc.experiments import train
-from egoloc.experiments.common import make_robot, stream
+from egoloc.experiments.common import claim_output, make_robot, stream
 from egoloc.fileio import write_csv, write_json
 
+PACE_EPISODES = 50    # the walk says how long it will take after this many episodes
 PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
 
 
@@ -52,13 +53,14 @@ def default_out(cfg):
     return os.path.join("runs", "longterm", cfg.workspace + ("" if cfg.unstick else "-no-unstick"))
 
 
-def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
+def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False):
     """The walk; writes metrics.json, episodes.csv and path.png into ``out`` (by default
-    ``default_out(cfg)``)."""
+    ``default_out(cfg)``), which must not hold a walk of other settings unless ``force``."""
     from egoloc import viz
     from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
 
     out = out or default_out(cfg)
+    claim_output(out, cfg, force)
     train.ensure(cfg.workspace, cfg.classifier, cfg.seed, runs_root)   # a fresh clone trains
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
                        cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
@@ -70,7 +72,12 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     rows, path = [], [pose[:2]]
     t0 = time.perf_counter()
     n_total = cfg.n_train_episodes + cfg.n_eval_episodes
-    for i in tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress):
+    bar = tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress)
+    for i in bar:
+        if i == PACE_EPISODES and progress:
+            pace = (time.perf_counter() - t0) / i
+            bar.write(f"longterm {cfg.workspace}: {n_total} episodes on one walk into {out}/; at "
+                      f"the pace of the first {i}, about {pace * n_total / 60:.0f} min in all")
         training = i < cfg.n_train_episodes
         if i == cfg.n_train_episodes:
             seen = np.array(seen)
@@ -130,16 +137,17 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True):
     return metrics
 
 
-def main(cfg, runs_root="runs/train"):
+def main(cfg, runs_root="runs/train", out=None, force=False):
     """``egoloc longterm``: ``run``, then one line of its figures beside the paper's."""
-    m, p = run(cfg, runs_root=runs_root), PAPER
+    out = out or default_out(cfg)
+    m, p = run(cfg, out, runs_root=runs_root, force=force), PAPER
     f = lambda v: "n/a" if v is None else f"{v:.1f}"
     return (f"{cfg.workspace} long-term walk: top-1 {f(m['top1'])} (paper {p['top1']}), visited "
             f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
             f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}) "
             f"[by class: visited {f(m['top1_class_visited'])}, not visited "
             f"{f(m['top1_class_not_visited'])}], distance {m['distance_m']:.1f} m "
-            f"(paper {p['distance_m']}) -> {default_out(cfg)}/")
+            f"(paper {p['distance_m']}) -> {out}/")
 
 
 def _experienced(pose, seen, tree, cfg):

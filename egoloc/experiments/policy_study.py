@@ -30,7 +30,8 @@ from tqdm import tqdm
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import TABLE1_ACTIONS
 from egoloc.experiments.common import (init_worker, load_planner, make_robot, mcnemar_p,
-                                       planner_path, results_version, start_poses, stream, wilson)
+                                       claim_output, planner_path, results_version, start_poses,
+                                       stream, wilson)
 from egoloc.fileio import write_json, write_text
 from egoloc.planner import NNQPlanner
 
@@ -181,6 +182,7 @@ def write_reports(results, cfg, out):
     """results.json (raw per-episode successes and the summary) and study.md; returns the
     markdown. Also rebuilds a finished study's reports from its results."""
     summ = summary(results, cfg)
+    write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results,
                                                    "summary": summ,
                                                    "version": results_version()})
@@ -189,12 +191,12 @@ def write_reports(results, cfg, out):
     return text
 
 
-def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1"):
+def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1",
+        force=False):
     """Every (classifier, policy) job in spawned workers; writes results.json and study.md and
     returns study.md's text. Needs the planners of a Table 1 run in ``table1_dir``."""
-    from egoloc import workspace
+    from egoloc import classifiers, workspace
     workspace.load(cfg.workspace)              # an unknown name fails before any work
-    from egoloc import classifiers
     for clf in cfg.classifiers:            # every input verified before any work starts
         if not os.path.exists(planner_path(table1_dir, cfg.workspace, clf)):
             raise FileNotFoundError(f"no Table 1 planner for {cfg.workspace} {clf} under "
@@ -202,6 +204,7 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
         load_planner(table1_dir, cfg.workspace, clf,
                      classifiers.load(cfg.workspace, clf, root=runs_root))
     out = out or os.path.join("runs", "policy_study", cfg.workspace)
+    claim_output(out, cfg, force, ignore=("workers",))
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first
     ctx = mp.get_context("spawn")

@@ -20,9 +20,9 @@ from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import MODES, TABLE1_ACTIONS
-from egoloc.experiments.common import (init_worker, load_planner, make_robot, mcnemar_p,
-                                       planner_path, planner_provenance, results_version,
-                                       start_poses, stream, wilson)
+from egoloc.experiments.common import (claim_output, init_worker, load_planner, make_robot,
+                                       mcnemar_p, planner_path, planner_provenance,
+                                       results_version, start_poses, stream, wilson)
 from egoloc.fileio import write_csv, write_json, write_text
 
 PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
@@ -65,11 +65,17 @@ class Table1Config:
 
     @classmethod
     def load(cls, path):
-        """The config a run saved as JSON (its tuples come back as tuples)."""
-        with open(path) as f:
-            saved = json.load(f)
+        """The config a run saved as JSON (its tuples come back as tuples); ArtifactError when
+        the file is damaged or not a Table 1 config."""
+        from egoloc.fileio import ArtifactError
         tuples = {fld.name for fld in fields(cls) if isinstance(fld.default, tuple)}
-        return cls(**{k: tuple(v) if k in tuples else v for k, v in saved.items()})
+        try:
+            with open(path) as f:
+                saved = json.load(f)
+            return cls(**{k: tuple(v) if k in tuples else v for k, v in saved.items()})
+        except (ValueError, TypeError, AttributeError) as e:
+            raise ArtifactError(f"{path} is damaged or not a Table 1 config "
+                                f"({type(e).__name__}); rerun `make reproduce`") from None
 
 
 def _classifier_job(cfg, ws_name, data_root, runs_root):
@@ -229,8 +235,20 @@ def rebuild(out="runs/table1"):
                          old["wall_seconds"])
 
 
-def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train"):
-    """The whole experiment; returns the metrics and writes runs/table1/."""
+def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
+        force=False):
+    """The whole experiment; returns the metrics and writes runs/table1/. Every output folder
+    is checked first: one holding results of other settings is refused unless ``force``."""
+    from egoloc import classifiers, workspace
+    from egoloc.experiments.train import TrainConfig
+    for ws in config.workspaces:               # unknown names fail before any work
+        workspace.load(ws)
+    claim_output(out, config, force, ignore=("workers",))
+    for ws in config.workspaces:
+        for clf in config.classifiers:
+            claim_output(classifiers.run_dir(ws, clf, root=runs_root),
+                         TrainConfig(ws, clf, n_train=config.n_train_views,
+                                     n_test=config.n_test_views, seed=config.seed), force)
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=init_worker) as pool:
@@ -248,13 +266,15 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
     return write_outputs(rows, extra, config, out, time.perf_counter() - t0)
 
 
-def main(quick=False, workers=Table1Config.workers):
+def main(quick=False, workers=Table1Config.workers, workspaces=WORKSPACES, out=None,
+         force=False):
     """``egoloc reproduce``: the full run into runs/table1/ (``quick``: the smoke version
     into runs/table1-quick/, classifiers in runs/train-quick/); returns table1.md's text."""
-    cfg = replace(Table1Config.quick() if quick else Table1Config(), workers=workers)
+    cfg = replace(Table1Config.quick() if quick else Table1Config(), workers=workers,
+                  workspaces=tuple(workspaces))
     suffix = "-quick" if quick else ""
-    out = "runs/table1" + suffix
-    run(cfg, out=out, runs_root="runs/train" + suffix)
+    out = out or "runs/table1" + suffix
+    run(cfg, out=out, runs_root="runs/train" + suffix, force=force)
     with open(os.path.join(out, "table1.md")) as f:
         return f.read()
 
@@ -266,6 +286,9 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
     the episode (the paper's Fig. 6) into ``viz_path`` when given."""
     saved = os.path.join(table1_dir, "config.json")
     cfg = Table1Config.load(saved) if os.path.exists(saved) else Table1Config()
+    if not 0 <= index < cfg.n_test_episodes:
+        raise ValueError(f"the test-episode index must be in 0..{cfg.n_test_episodes - 1} for "
+                         f"the Table 1 run in {table1_dir}, got {index}")
     try:
         robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
                            cfg.seed, runs_root)

@@ -6,7 +6,7 @@ import time
 from dataclasses import asdict, dataclass
 
 from egoloc import classifiers, dataset
-from egoloc.experiments.common import topk_accuracy
+from egoloc.experiments.common import claim_output, topk_accuracy
 from egoloc.fileio import write_json
 
 
@@ -40,8 +40,13 @@ class TrainConfig:
                                      self.classes)
 
 
-def run(config, root="runs/train", data_root="data", progress=True):
-    """Train, save the model and write config.json / metrics.json; returns the metrics."""
+def run(config, root="runs/train", data_root="data", progress=True, force=False):
+    """Train, save the model and write config.json / metrics.json; returns the metrics. A
+    folder holding a classifier trained with other settings is refused unless ``force``."""
+    from egoloc.fileio import check_output_dir
+    claim_output(classifiers.run_dir(config.workspace, config.classifier, config.classes, root),
+                 config, force)
+    check_output_dir(data_root, "dataset folder")
     ds = dataset.get(config.dataset_config(), root=data_root, progress=progress)
     n_classes = ds.places.n_classes
     t0 = time.perf_counter()
@@ -71,9 +76,9 @@ def ensure(workspace, classifier, seed=0, root="runs/train"):
         run(TrainConfig(workspace, classifier, seed=seed), root=root)
 
 
-def main(config, root="runs/train", data_root="data"):
+def main(config, root="runs/train", data_root="data", force=False):
     """``egoloc train``: ``run``, then one line with top-1 / top-5 and where the run went."""
-    m = run(config, root, data_root)
+    m = run(config, root, data_root, force=force)
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     return (f"{m['workspace']} {m['classifier']} ({m['classes']}, K={m['n_classes']}): "
             f"top-1 {m['top1']:.3f}  top-5 {m['top5']:.3f}  chance {m['chance']:.4f}  -> {out}/")

@@ -48,6 +48,9 @@ def _pixel_grid(h, w):
     return u, v
 
 
+MAX_LEVEL = 4.0   # past it every relabelling probability has saturated; only blobs keep growing
+
+
 class SegmentationNoise:
     """Seeded segmentation-noise model; call it on a (H, W) uint8 label view.
 
@@ -70,8 +73,9 @@ class SegmentationNoise:
     def __init__(self, level=1.0, seed=0, p_object=0.3, p_swap=0.2, p_miss=0.3,
                  small_px=1500, big_px=8000, warp_px=6.0, jitter_px=2.0, n_blobs=1.8,
                  max_objects=1 << 16):
-        if not np.isfinite(level) or level < 0:
-            raise ValueError(f"noise level must be a finite number >= 0, got {level}")
+        if not 0 <= level <= MAX_LEVEL:
+            raise ValueError(f"noise level must be a number in 0..{MAX_LEVEL:g} (0 = clean, "
+                             f"1 = PSPNet-like), got {level}")
         self.level = float(level)
         self.seed = seed
         self.p_object, self.p_swap, self.p_miss = p_object, p_swap, p_miss
