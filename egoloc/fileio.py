@@ -29,35 +29,38 @@ class ArtifactError(ValueError):
 
 
 def check_output(path, what="output"):
-    """Fail early (before any work) when ``path`` cannot be written as a file: it is a folder,
-    its parent is a file, or the nearest existing parent folder is not writable."""
+    """Fail early (before any work) when ``path`` cannot be written as a file: no file name,
+    a folder of that name, or a parent folder that cannot be written."""
+    if not os.path.basename(path):
+        raise ArtifactError(f"{what} {path!r} has no file name")
     path = os.path.abspath(path)
     if os.path.isdir(path):
         raise ArtifactError(f"{what} {path} is a folder; give a file name")
-    parent = os.path.dirname(path)
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise ArtifactError(f"cannot write {what} {path}: {parent} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ArtifactError(f"cannot write {what} {path}: {parent} is not writable")
+    check_output_dir(os.path.dirname(path), f"folder of {what} {os.path.basename(path)}")
 
 
 def check_output_dir(path, what="output folder"):
-    """Fail early when ``path`` cannot be (created and) written as a folder."""
+    """Fail early when ``path`` cannot be created and written as a folder: it is made, and a
+    probe file is written into it and removed (permission bits alone do not stop root)."""
     path = os.path.abspath(path)
     if os.path.exists(path) and not os.path.isdir(path):
         raise ArtifactError(f"{what} {path} is a file, not a folder")
-    check_output(os.path.join(path, "probe"), what)
+    try:
+        os.makedirs(path, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe.", dir=path)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        raise ArtifactError(f"cannot write {what} {path}: {e.strerror}") from None
 
 
 @contextlib.contextmanager
 def atomic(path):
     """Yield a unique temporary path beside ``path`` (same extension); on a clean exit it
     replaces ``path``, on any exception it is removed."""
-    path = os.path.abspath(path)
     if not os.path.basename(path):
         raise ArtifactError(f"no file name in {path!r}")
+    path = os.path.abspath(path)
     folder = os.path.dirname(path)
     os.makedirs(folder, exist_ok=True)
     root, ext = os.path.splitext(os.path.basename(path))

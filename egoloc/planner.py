@@ -41,7 +41,6 @@ policies satisfy it). Why M = 8 and P = 16, with the measurements: docs/design/p
 The kernels share the planner's scratch buffers: one planner must not be queried from two
 threads at once.
 """
-import json
 import math
 from typing import NamedTuple, Protocol, runtime_checkable
 
