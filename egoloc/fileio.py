@@ -24,6 +24,10 @@ import zipfile
 import numpy as np
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 class ArtifactError(ValueError):
     """A file that is damaged, foreign or stale; the message is one line for the user."""
 
@@ -67,6 +71,7 @@ def atomic(path):
     fd, tmp = tempfile.mkstemp(prefix=f".{root}.", suffix=f".tmp{ext}", dir=folder)
     os.close(fd)
     try:
+        os.chmod(tmp, 0o666 & ~_UMASK)        # as open() would create it, not mkstemp's 0600
         yield tmp
         os.replace(tmp, path)
     except BaseException:
@@ -95,7 +100,8 @@ def write_csv(path, rows):
 def checksum(arrays, config=None):
     """SHA-256 hex digest of a JSON-able config (canonical form) and named arrays (sorted by
     name, each with dtype and shape)."""
-    h = hashlib.sha256(json.dumps(config, sort_keys=True).encode())
+    canonical = json.loads(json.dumps(config))     # as it reads back: str keys, lists
+    h = hashlib.sha256(json.dumps(canonical, sort_keys=True).encode())
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
@@ -126,6 +132,8 @@ def read_npz(path, kind, version, rebuild, expect=None):
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         meta = json.loads(str(arrays.pop("__meta__")))
+        if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+            raise ValueError("header is not an egoloc artifact header")
     except (OSError, ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile) as e:
         raise ArtifactError(f"{path} is damaged or not an egoloc {kind} ({type(e).__name__})"
                             f"{fix}") from None
@@ -135,7 +143,7 @@ def read_npz(path, kind, version, rebuild, expect=None):
     if checksum(arrays, meta.get("config")) != meta.get("checksum"):
         raise ArtifactError(f"{path} is damaged (content checksum mismatch){fix}")
     for key, want in (expect or {}).items():
-        have = (meta.get("config") or {}).get(key)
+        have = meta["config"].get(key)
         if have != want:
             raise ArtifactError(f"{path} was made with {key}={have!r}, not {want!r}{fix}")
     return arrays, meta

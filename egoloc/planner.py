@@ -88,6 +88,7 @@ class Scratch(NamedTuple):
     used: np.ndarray         # int32 slots touched by this query
     out_ids: np.ndarray      # (k,) int64 best items
     out_sims: np.ndarray     # (k,) int64 their integer similarities
+    scanned: np.ndarray      # (1,) int64 posting entries the last query read
 
 
 # ----------------------------------------------------------------------------------- kernels
@@ -144,7 +145,7 @@ def _push_many(words, actions, start, index):
 def _knn(words, a, k, wint, index, scratch):
     """k most similar items of action a; fills scratch's out_ids/out_sims, returns how many."""
     post_ids, post_rank, post_count = index
-    keys, vals, used, out_ids, out_sims = scratch
+    keys, vals, used, out_ids, out_sims, scanned = scratch
     cap = post_ids.shape[2]
     mask = keys.shape[0] - 1
     shift = 32
@@ -153,10 +154,12 @@ def _knn(words, a, k, wint, index, scratch):
         t >>= 1
         shift -= 1
     n_used = 0
+    scanned[0] = 0
     for i in range(words.shape[0]):
         w = words[i]
         wq = wint[i]
         for j in range(min(post_count[a, w], cap)):
+            scanned[0] += 1
             item = post_ids[a, w, j]
             h = ((item * 2654435761) & 0xFFFFFFFF) >> shift
             key = keys[h]
@@ -279,7 +282,7 @@ class NNQPlanner:
         table = 1 << (8 * self.m * self.posting_cap - 1).bit_length()
         self._scratch = Scratch(np.full(table, -1, np.int32), np.zeros(table, np.int64),
                                 np.zeros(table, np.int32), np.zeros(self.k, np.int64),
-                                np.zeros(self.k, np.int64))
+                                np.zeros(self.k, np.int64), np.zeros(1, np.int64))
         self._n = 0
         self._words = np.zeros((1024, self.m), np.int32)
         self._action = np.zeros(1024, np.int32)
@@ -394,6 +397,11 @@ class NNQPlanner:
         planner = type(self)(**self.get_params())
         planner.add_items(self._words[:n], self._action[:n], self._q[:n])
         return planner
+
+    @property
+    def entries_scanned(self):
+        """Posting entries the last Q(s, a) query read (at most m * posting_cap)."""
+        return int(self._scratch.scanned[0])
 
     def posting_lengths(self):
         """(n_actions, K) int64: entries a query scans in each (action, word) posting."""

@@ -62,7 +62,12 @@ def classify_kernel(particles, cls, table, grid, cos_bounds):
 def turn(c, s, ca, sa, delta):
     """Unit vector (c, s) rotated by the angle with cosine/sine (ca, sa) and then by the small
     angle ``delta`` rad, whose cos/sin come from their Taylor series to delta^8 / delta^9
-    (angle error < 1e-9 for |delta| < 0.55 rad); renormalised by one Newton step."""
+    (angle error < 1e-9 for |delta| < 0.55 rad; libm past 0.75 rad, which only a motion noise
+    far above the default reaches); renormalised by one Newton step."""
+    if abs(delta) > 0.75:                 # beyond the series' range (huge motion noise)
+        cd, sd = math.cos(delta), math.sin(delta)
+        ct, st = ca * cd - sa * sd, sa * cd + ca * sd
+        return c * ct - s * st, s * ct + c * st
     d2 = delta * delta
     cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
                                                        * (1.0 - d2 * (1.0 / 56.0))))

@@ -232,3 +232,28 @@ def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     assert proc.returncode == 130, err[-2000:]
     assert lines == ["egoloc dataset: interrupted; no half-written file was kept"], lines
     assert files_under(tmp_path) == []
+
+
+def test_damaged_results_config_and_artifact_header_are_one_line(work, capsys):
+    out = work / "walk"
+    out.mkdir()
+    (out / "config.json").write_text("[1, 2]")
+    one_line(*run_cli(capsys, ["longterm", "ws806", "--classifier", "histogram", "--runs",
+                               str(work / "runs"), "--out", str(out)]), "damaged", "--force")
+    path = classifiers.model_path("ws806", "histogram", root=str(work / "runs"))
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["__meta__"] = np.array("[1]")
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    one_line(*run_cli(capsys, ["episode", "ws806", "--mode", "single", "--classifier",
+                               "histogram", "--runs", str(work / "runs")]), "damaged")
+
+
+def test_written_files_have_the_usual_permissions(tmp_path):
+    from egoloc.fileio import write_text
+    write_text(tmp_path / "a.txt", "x")
+    with open(tmp_path / "b.txt", "w") as f:                # what a plain open() gives
+        f.write("x")
+    mode = lambda name: os.stat(tmp_path / name).st_mode & 0o777
+    assert mode("a.txt") == mode("b.txt") and mode("a.txt") & 0o044   # readable by others

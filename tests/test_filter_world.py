@@ -2,6 +2,7 @@
 commanded action as odometry, and answers that do not depend on class ids."""
 import copy
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -164,7 +165,7 @@ class TiedHashClassifier:
         self.n_classes = n_classes
 
     def scores(self, emap):
-        h = hash(emap.x.tobytes()) % 1000
+        h = zlib.crc32(emap.x.tobytes()) % 1000
         return ((np.arange(self.n_classes) * 7919 + h) % 3).astype(float)
 
 
@@ -219,3 +220,19 @@ def test_bump_mode_kills_particles_that_disagree(presets):
     ahead = [free_run(x, y, c, s, 0.01, ws.clearance, nx, ny, x0, y0, inv_res)
              for x, y, c, s in zip(after["x"], after["y"], after["c"], after["s"])]
     assert max(ahead) < 1e-5
+
+
+def test_free_run_never_ends_on_an_occupied_cell_by_rounding():
+    """A drive ending an ulp short of an occupied cell's edge as computed one way, and past it
+    as callers compute the end point, is pulled back onto the free side."""
+    from egoloc.experiments.lab_rrpf import free_run_numpy
+    free = np.ones((3, 5), bool)
+    free[1, 3] = False
+    clear = np.where(free, 0, -1).astype(np.int32).ravel()
+    for dist in (0.025, 0.02500000000000001, np.nextafter(0.025, 1.0)):
+        t = free_run(0.125, 0.075, 1.0, 0.0, dist, clear, 5, 3, 0.0, 0.0, 20.0)
+        assert int(np.floor((0.125 + t) * 20.0)) == 2 and t <= dist
+        tn = free_run_numpy(np.array([0.125]), np.array([0.075]), np.array([1.0]),
+                            np.array([0.0]), np.array([dist]), clear, (0.0, 0.0, 20.0, 5, 3))
+        assert tn[0] == t
+    assert free_run(0.125, 0.075, 1.0, 0.0, float("nan"), clear, 5, 3, 0.0, 0.0, 20.0) == 0.0

@@ -53,8 +53,13 @@ def test_query_scans_at_most_m_times_cap_entries():
         planner.add_triplets(rng.random((n, n_classes)), rng.integers(0, n_actions, n),
                              rng.uniform(-1, 1, n))
         lengths = planner.posting_lengths()
-        per_query = [lengths[a, state_words(rng.random(n_classes), m)[0]].sum()
-                     for _ in range(200) for a in range(n_actions)]
+        per_query = []
+        for _ in range(200):
+            query = rng.random(n_classes)
+            for a in range(n_actions):
+                planner.neighbours(query, a)         # what the query kernel really read
+                per_query.append(planner.entries_scanned)
+                assert per_query[-1] == lengths[a, state_words(query, m)[0]].sum()
         scanned.append(max(per_query))
         assert max(per_query) <= m * cap
     assert planner.n_items == 60_000

@@ -60,6 +60,8 @@ def claim_output(out, config, force=False, ignore=()):
         with open(path) as f:
             old = json.load(f)
     except (OSError, ValueError):
+        old = None
+    if not isinstance(old, dict):
         raise ArtifactError(f"{path} is damaged; pass --force to replace the results in {out}")
     differ = [k for k in sorted(set(old) | set(new))
               if k not in ignore and old.get(k) != new.get(k)]

@@ -24,7 +24,7 @@ def free_run_numpy(x, y, c, s, distance, clear, grid):
     ix = np.floor((x - x0) * inv_res).astype(np.int64)
     iy = np.floor((y - y0) * inv_res).astype(np.int64)
     inside = (ix >= 0) & (iy >= 0) & (ix < nx) & (iy < ny)
-    ok = inside & (distance > 0)
+    ok = inside & (distance > 0) & np.isfinite(distance)
     ok[ok] = clear[iy[ok] * nx + ix[ok]] >= 0
     done = np.where(ok, np.nan, 0.0)
     t = np.zeros(len(x))
@@ -60,7 +60,13 @@ def free_run_numpy(x, y, c, s, distance, clear, grid):
             go = ~blocked
             ix[b[go]], iy[b[go]] = jx[go], jy[go]
             t[b[go]] = np.maximum(t[b[go]], t_next[go])
-    return done
+    for _ in range(4):                        # the end point as callers compute it
+        ex = np.floor((x + done * c - x0) * inv_res).astype(np.int64)
+        ey = np.floor((y + done * s - y0) * inv_res).astype(np.int64)
+        free = (ex >= 0) & (ey >= 0) & (ex < nx) & (ey < ny)
+        free[free] = clear[ey[free] * nx + ex[free]] >= 0
+        done = np.where(free, done, np.maximum(0.0, done - STOP_GAP_M))
+    return np.where(free, done, 0.0)
 
 
 class NumpyRRPF(RRPF):

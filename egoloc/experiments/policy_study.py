@@ -33,6 +33,7 @@ from egoloc.experiments.common import (init_worker, load_planner, make_robot, mc
                                        claim_output, planner_path, results_version, start_poses,
                                        stream, wilson)
 from egoloc.fileio import write_json, write_text
+from egoloc.experiments.table1 import Table1Config
 from egoloc.planner import NNQPlanner
 
 
@@ -103,10 +104,11 @@ def _run(robot, mode, starts, seed, name, learn=False):
     return np.array(success, bool), np.array(actions, int)
 
 
-def _job(cfg, clf_name, policy, runs_root, table1_dir):
-    """Validation results of one (classifier, policy); retrains the planner when asked."""
-    robot = make_robot(cfg.workspace, clf_name, TABLE1_ACTIONS, seed=cfg.seed,
-                       runs_root=runs_root)
+def _job(cfg, clf_name, policy, runs_root, table1_dir, t1):
+    """Validation results of one (classifier, policy); retrains the planner when asked. The
+    robot is Table 1's (``t1``: its particles and episode length)."""
+    robot = make_robot(cfg.workspace, clf_name, TABLE1_ACTIONS, t1.n_particles, t1.n_cycles,
+                       seed=cfg.seed, runs_root=runs_root)
     n_actions, n_classes = len(TABLE1_ACTIONS), robot.places.n_classes
     mode = "active"
     if policy in ("single", "passive"):
@@ -178,14 +180,15 @@ def report(summ, cfg):
     return "\n".join(lines) + "\n"
 
 
-def write_reports(results, cfg, out):
+def write_reports(results, cfg, out, version=None):
     """results.json (raw per-episode successes and the summary) and study.md; returns the
-    markdown. Also rebuilds a finished study's reports from its results."""
+    markdown. Also rebuilds a finished study's reports from its results (pass the version
+    that made them)."""
     summ = summary(results, cfg)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "results": results,
                                                    "summary": summ,
-                                                   "version": results_version()})
+                                                   "version": version or results_version()})
     text = report(summ, cfg)
     write_text(os.path.join(out, "study.md"), text)
     return text
@@ -203,12 +206,14 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
                                     f"{table1_dir}; run `make reproduce` first")
         load_planner(table1_dir, cfg.workspace, clf,
                      classifiers.load(cfg.workspace, clf, root=runs_root))
+    saved = os.path.join(table1_dir, "config.json")
+    t1 = Table1Config.load(saved) if os.path.exists(saved) else Table1Config()
     out = out or os.path.join("runs", "policy_study", cfg.workspace)
     claim_output(out, cfg, force, ignore=("workers",))
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=init_worker) as pool:
-        futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir) for clf, p in jobs]
+        futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir, t1) for clf, p in jobs]
         results = [f.result() for f in tqdm(futs, desc=f"policy study {cfg.workspace}")]
     return write_reports(results, cfg, out)

@@ -56,6 +56,8 @@ class Table1Config:
                      "n_cycles", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if len(set(self.workspaces)) != len(self.workspaces):
+            raise ValueError(f"workspaces must not repeat, got {', '.join(self.workspaces)}")
 
     @classmethod
     def quick(cls):
@@ -78,14 +80,15 @@ class Table1Config:
                                 f"({type(e).__name__}); rerun `make reproduce`") from None
 
 
-def _classifier_job(cfg, ws_name, data_root, runs_root):
+def _classifier_job(cfg, ws_name, data_root, runs_root, force=False):
     """Dataset and both classifiers of one workspace; returns their metrics."""
     from egoloc.experiments import train
     out = []
     for clf in cfg.classifiers:
         tcfg = train.TrainConfig(ws_name, clf, n_train=cfg.n_train_views,
                                  n_test=cfg.n_test_views, seed=cfg.seed)
-        out.append(train.run(tcfg, root=runs_root, data_root=data_root, progress=False))
+        out.append(train.run(tcfg, root=runs_root, data_root=data_root, progress=False,
+                             force=force))
     return out
 
 
@@ -158,6 +161,8 @@ def paired_tests(rows):
         if len(by_mode) < 2:
             continue
         ids = sorted(set(by_mode["active"]) & set(by_mode["passive"]))
+        if not ids:
+            continue
         a = np.array([by_mode["active"][i] for i in ids])
         b = np.array([by_mode["passive"][i] for i in ids])
         tests.setdefault(clf, {})[ws] = {
@@ -203,7 +208,7 @@ def load_rows(path):
         return list(csv.DictReader(f))
 
 
-def write_outputs(rows, extra, config, out, wall_s):
+def write_outputs(rows, extra, config, out, wall_s, version=None):
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "episodes.csv"), rows)
     metrics = summarise(rows)
@@ -211,7 +216,7 @@ def write_outputs(rows, extra, config, out, wall_s):
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "active_vs_passive": tests,
                                                    "jobs": extra, "wall_seconds": wall_s,
-                                                   "version": results_version()})
+                                                   "version": version or results_version()})
     n = config.n_test_episodes
     text = (f"# Table 1: top-1 localization accuracy (%)\n\n"
             f"Ours: {n} test episodes per cell, 95 % Wilson intervals in brackets; the paper's "
@@ -228,11 +233,17 @@ def write_outputs(rows, extra, config, out, wall_s):
 def rebuild(out="runs/table1"):
     """Rewrite metrics.json and table1.md of a finished run from its own files (config.json,
     episodes.csv and the job records in metrics.json); returns the metrics."""
+    from egoloc.fileio import ArtifactError
     cfg = Table1Config.load(os.path.join(out, "config.json"))
-    with open(os.path.join(out, "metrics.json")) as f:
-        old = json.load(f)
-    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), old["jobs"], cfg, out,
-                         old["wall_seconds"])
+    try:
+        with open(os.path.join(out, "metrics.json")) as f:
+            old = json.load(f)
+        jobs, wall = old["jobs"], old["wall_seconds"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ArtifactError(f"{out}/metrics.json is damaged or not Table 1's "
+                            f"({type(e).__name__}); rerun `make reproduce`") from None
+    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), jobs, cfg, out, wall,
+                         old.get("version"))
 
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
@@ -252,7 +263,7 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=init_worker) as pool:
-        futs = [pool.submit(_classifier_job, config, ws, data_root, runs_root)
+        futs = [pool.submit(_classifier_job, config, ws, data_root, runs_root, force)
                 for ws in config.workspaces]
         clf_metrics = [m for f in tqdm(futs, desc="datasets + classifiers") for m in f.result()]
         futs = [pool.submit(_episode_job, config, ws, clf, data_root, runs_root, out)

@@ -71,12 +71,33 @@ def clearance_table(free_map):
 @njit(cache=True, inline="always")
 def free_run(x, y, c, s, distance, clear, nx, ny, x0, y0, inv_res):
     """Metres (<= ``distance``) that a drive from (x, y) along the unit vector (c, s) covers
-    before the first occupied raster cell; 0 from an occupied or off-raster start. Clear
-    stretches are jumped by the clearance table, the rest walked cell boundary by boundary;
-    a blocked drive stops ``STOP_GAP_M`` short of the blocking cell."""
+    before the first occupied raster cell; 0 from an occupied or off-raster start or a
+    non-finite distance. Clear stretches are jumped by the clearance table, the rest walked
+    cell boundary by boundary; a blocked drive stops ``STOP_GAP_M`` short of the blocking
+    cell. The end point, computed as callers do (x + t c, y + t s), is checked last: where
+    rounding puts it on an occupied cell the drive backs off until it is not."""
+    t = _walk(x, y, c, s, distance, clear, nx, ny, x0, y0, inv_res)
+    for _ in range(4):
+        if _cell_free(x + t * c, y + t * s, clear, nx, ny, x0, y0, inv_res):
+            return t
+        t = max(0.0, t - STOP_GAP_M)
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def _cell_free(x, y, clear, nx, ny, x0, y0, inv_res):
+    """The raster cell of (x, y) is free (off the raster: no)."""
+    ix, iy = int(np.floor((x - x0) * inv_res)), int(np.floor((y - y0) * inv_res))
+    return 0 <= ix < nx and 0 <= iy < ny and clear[iy * nx + ix] >= 0
+
+
+@njit(cache=True, inline="always")
+def _walk(x, y, c, s, distance, clear, nx, ny, x0, y0, inv_res):
+    """``free_run`` before its end-point check."""
     res = 1.0 / inv_res
     ix, iy = int(np.floor((x - x0) * inv_res)), int(np.floor((y - y0) * inv_res))
-    if distance <= 0.0 or ix < 0 or iy < 0 or ix >= nx or iy >= ny or clear[iy * nx + ix] < 0:
+    if not distance > 0.0 or not np.isfinite(distance) or ix < 0 or iy < 0 or ix >= nx \
+            or iy >= ny or clear[iy * nx + ix] < 0:
         return 0.0
     sx = 1 if c > 0.0 else -1
     sy = 1 if s > 0.0 else -1

@@ -124,8 +124,8 @@ class Workspace:
         (rad) and 'forward' (m), the simulator's ground truth, which the filter never sees, and
         'collided' (the drive was cut short: what a bump sensor reports)."""
         r_deg, f_m = float(action[0]), float(action[1])
-        if f_m < 0:
-            raise ValueError(f"forward distance must be >= 0 m, got {f_m}")
+        if not (np.isfinite(r_deg) and np.isfinite(f_m) and f_m >= 0):
+            raise ValueError(f"an action is (r deg, f m >= 0), both finite, got {action}")
         if rng is not None:
             rot_sd, fwd_sd = self.motion_noise.sd(r_deg, f_m)
             r_deg += rng.normal(0.0, rot_sd)
