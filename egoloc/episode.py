@@ -96,19 +96,7 @@ class Robot:
         cycles, prev = [], None
         for t in range(n):
             times = {}
-            t0 = clock()
-            clean, ids = self.ws.render_with_ids(*pose)
-            t1 = clock()
-            view = clean if self.noise is None else self.noise(clean, rng, ids)
-            t2 = clock()
-            emap = parse(view)
-            rr = reciprocal_ranks(self.classifier.scores(emap))
-            t3 = clock()
-            self.pf.update(rr)
-            state = self.pf.class_scores()
-            top1 = self.pf.top1()
-            t4 = clock()
-            times.update(render=t1 - t0, noise=t2 - t1, A_preprocess=t3 - t2, B_filter=t4 - t3)
+            view, emap, state, top1 = self.sense(pose, rng, times)
             last = t == n - 1
             if learn and prev is not None:
                 t5 = clock()
@@ -132,15 +120,45 @@ class Robot:
             if last:
                 break
             prev = (state, action)
-            pose, info = self.ws.step(pose, self.actions[action], rng)
+            pose, info = self.move(pose, action, rng, times)
             cycle.forward, cycle.collided = info["forward"], info["collided"]
-            self.blocked = info["collided"] and info["forward"] < STUCK_M
-            t7 = clock()
-            # the filter gets what the robot knows: the command and its bump sensor, never the
-            # executed motion (info's rotation and forward are the simulator's ground truth)
-            self.pf.predict(self.actions[action], bumped=info["collided"])
-            times["B_filter"] += clock() - t7
         return EpisodeResult(cycles, self._reward(cycles[-1].top1, cycles[-1].pose))
+
+    def sense(self, pose, rng, times=None):
+        """One viewpoint: render ``pose``, segmentation noise (from ``rng``), parse, classify,
+        reciprocal ranks, fuse into the filter. Returns (perceived view, EgoMap, the filter's
+        class scores (the planner's state), its top-1); ``times`` (a dict) receives the
+        seconds of render, noise, A_preprocess and B_filter."""
+        clock = time.perf_counter
+        t0 = clock()
+        clean, ids = self.ws.render_with_ids(*pose)
+        t1 = clock()
+        view = clean if self.noise is None else self.noise(clean, rng, ids)
+        t2 = clock()
+        emap = parse(view)
+        rr = reciprocal_ranks(self.classifier.scores(emap))
+        t3 = clock()
+        self.pf.update(rr)
+        state = self.pf.class_scores()
+        top1 = self.pf.top1()
+        t4 = clock()
+        if times is not None:
+            times.update(render=t1 - t0, noise=t2 - t1, A_preprocess=t3 - t2, B_filter=t4 - t3)
+        return view, emap, state, top1
+
+    def move(self, pose, action, rng, times=None):
+        """Execute action index ``action`` from ``pose`` (actuation noise from ``rng``) and
+        tell the filter what the robot knows: the command and its bump sensor, never the
+        executed motion (info's rotation and forward are the simulator's ground truth).
+        Returns (new pose, ws.step's info); the filter's seconds are added to
+        times['B_filter']."""
+        pose, info = self.ws.step(pose, self.actions[action], rng)
+        self.blocked = info["collided"] and info["forward"] < STUCK_M
+        t0 = time.perf_counter()
+        self.pf.predict(self.actions[action], bumped=info["collided"])
+        if times is not None:
+            times["B_filter"] = times.get("B_filter", 0.0) + time.perf_counter() - t0
+        return pose, info
 
     def _reward(self, top1, pose):
         return 1.0 if top1 == int(self.places.classify(pose)[0]) else -1.0

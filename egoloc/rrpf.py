@@ -372,6 +372,16 @@ class RRPF:
             best = best[mass == mass.max()]
         return int(best[min(int(self._tie_u * len(best)), len(best) - 1)])
 
+    def pose_estimate(self):
+        """(x m, y m, theta rad in [0, 2 pi)): the score-weighted mean position and circular
+        mean heading of the particles of the top-1 class (uniform weights when their scores
+        are all 0)."""
+        mine = self._cls == self.top1()
+        x, y, c, s, score = self._particles[:, mine]
+        w = score if score.sum() > 0 else np.ones_like(score)
+        theta = math.atan2(float(w @ s), float(w @ c)) % (2 * math.pi)
+        return float(np.average(x, weights=w)), float(np.average(y, weights=w)), theta
+
     def poses(self):
         """(n, 3) particle poses (x, y, theta in [0, 2 pi)), for drawing."""
         x, y, c, s = self._particles[:4]

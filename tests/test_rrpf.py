@@ -262,3 +262,24 @@ def test_numpy_peer_matches_kernels(ws801, places, collision):
 def test_fusion_beats_single_view():
     acc = lab_rrpf.ablation(n_episodes=100, seed=3, variants={"default": {}})
     assert acc["default"] >= acc["single view"] + 0.1, acc
+
+
+def test_pose_estimate_is_the_weighted_mean_of_the_top1_class(ws801, places):
+    pf = rrpf.RRPF(ws801, places, n_particles=3000, seed=4)
+    rng = np.random.default_rng(9)
+    for _ in range(3):
+        pf.predict((rng.uniform(-170, 170), 0.5))
+        pf.update(reciprocal_ranks(rng.standard_normal(places.n_classes)))
+    st, top = pf.state(), pf.top1()
+    xs, ys, hs, ws_ = [], [], [], []
+    for x, y, c, s, sc, k in zip(st["x"], st["y"], st["c"], st["s"], st["score"], st["cls"]):
+        if k == top:
+            xs.append(x), ys.append(y), hs.append(math.atan2(s, c)), ws_.append(sc)
+    total = sum(ws_)
+    ref_x = sum(w * x for w, x in zip(ws_, xs)) / total
+    ref_y = sum(w * y for w, y in zip(ws_, ys)) / total
+    ref_t = math.atan2(sum(w * math.sin(h) for w, h in zip(ws_, hs)),
+                       sum(w * math.cos(h) for w, h in zip(ws_, hs))) % (2 * math.pi)
+    x, y, t = pf.pose_estimate()
+    assert (x, y) == pytest.approx((ref_x, ref_y), abs=1e-9) and t == pytest.approx(ref_t, abs=1e-9)
+    assert int(places.classify(np.array([x, y, t]))[0]) // places.n_bins == top // places.n_bins

@@ -71,16 +71,21 @@ def _plot(rows, config, path):
 
 
 def noise_probe(workspace="ws806", n_train=10_000, n_test=1_000, levels=(0.0, 1.0), seed=0,
-                data_root="data"):
+                data_root="data", out="runs/noise_probe"):
     """How much place information survives perception: top-1 of a 10-NN on each map's bag of
-    node features (270 counts), on clean labels (level 0) and perceived ones."""
+    node features (270 counts), on clean labels (level 0) and perceived ones; written to
+    ``out``/metrics.json with the mean nodes per map."""
     from sklearn.neighbors import KNeighborsClassifier
-    out = {}
+    top1 = {}
     for level in levels:
         ds = dataset.get(dataset.DatasetConfig(workspace, n_train, n_test, seed,
                                                noise_level=level), root=data_root,
                          progress=False)
         bag = lambda maps: np.stack([m.x.sum(axis=0) for m in maps])
         knn = KNeighborsClassifier(10).fit(bag(ds.train.maps), ds.train.y)
-        out[level] = float(np.mean(knn.predict(bag(ds.test.maps)) == ds.test.y))
-    return out
+        top1[level] = {"top1": float(np.mean(knn.predict(bag(ds.test.maps)) == ds.test.y)),
+                       "nodes_per_map": float(np.mean([m.n_nodes for m in ds.test.maps]))}
+    write_json(os.path.join(out, "metrics.json"),
+               {"workspace": workspace, "n_train": n_train, "n_test": n_test, "seed": seed,
+                "levels": {str(k): v for k, v in top1.items()}})
+    return top1

@@ -1,0 +1,82 @@
+"""The Gymnasium environment: API conformance, seeding, and planners through it replaying the
+direct episode loop exactly."""
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from egoloc import env as egoloc_env
+from egoloc.episode import TABLE1_ACTIONS, Robot
+from egoloc.experiments.policy_study import FixedAction
+from egoloc.histogram import HistogramClassifier
+from egoloc.places import GridPlaces
+from egoloc.planner import NNQPlanner
+from egoloc.rrpf import RRPF
+from egoloc.scene_graph import parse
+from egoloc.workspace import SegmentationNoise
+
+
+@pytest.fixture(scope="module")
+def robot(presets):
+    """ws806 with a histogram classifier fit on 400 perceived views, 1,000 particles."""
+    ws = presets["ws806"]
+    places = GridPlaces(ws)
+    poses = ws.sample_free_poses(400, np.random.default_rng(0))
+    views, ids = ws.render_many(poses, True)
+    noise, rng = SegmentationNoise(), np.random.default_rng(1)
+    clf = HistogramClassifier(places.n_classes).fit(
+        [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
+    return Robot(ws, places, clf, RRPF(ws, places, 1000, seed=0), None, SegmentationNoise(),
+                 TABLE1_ACTIONS, 4)
+
+
+def test_passes_the_gymnasium_checker(robot):
+    env = egoloc_env.ActiveLocalizationEnv(robot=robot)
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (robot.places.n_classes,)
+    assert np.isfinite(env.observation_space.high).all() and env.action_space.n == 9
+
+
+def test_registered_and_seeded(robot):
+    assert egoloc_env.ENV_ID in gymnasium.registry
+    env = egoloc_env.ActiveLocalizationEnv(robot=robot)
+    runs = []
+    for _ in range(2):
+        obs, info = env.reset(seed=11)
+        rewards = []
+        for a in (3, 0, 6):
+            obs, r, terminated, truncated, info = env.step(a)
+            rewards.append(r)
+        runs.append((obs.copy(), rewards, terminated, truncated, info["top1"]))
+    assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1:] == runs[1][1:]
+    assert runs[0][2] and not runs[0][3] and runs[0][1][:2] == [0.0, 0.0]
+    assert runs[0][1][2] in (1.0, -1.0)
+    assert env.observation_space.contains(runs[0][0])
+
+
+@pytest.mark.parametrize("policy", ["nnql", "fixed"])
+def test_planner_through_the_env_replays_the_direct_path(robot, policy):
+    """Same start poses and random streams: the env gives the same actions, top-1 and
+    rewards as Robot.episode, for an NNQL planner (briefly trained) and a fixed policy."""
+    ws = robot.ws
+    if policy == "nnql":
+        planner = NNQPlanner(len(TABLE1_ACTIONS), robot.places.n_classes, seed=0)
+        robot.planner = planner
+        train = np.random.default_rng(5)
+        for i, p in enumerate(ws.sample_free_poses(60, train)):
+            robot.episode(p, "active", train, episode_index=i, learn=True)
+    else:
+        planner = robot.planner = FixedAction(4)
+    env = egoloc_env.ActiveLocalizationEnv(robot=robot)
+    for i, start in enumerate(ws.sample_free_poses(8, np.random.default_rng(6))):
+        direct = robot.episode(start, "active", np.random.default_rng([7, i]))
+        obs, info = env.reset(options={"pose": start, "rng": np.random.default_rng([7, i])})
+        actions, reward, done = [], 0.0, False
+        while not done:
+            a = planner.act(obs, 0, greedy=True)
+            actions.append(a)
+            obs, reward, done, _, info = env.step(a)
+        assert actions == [c.action for c in direct.cycles[:-1]]
+        assert info["top1"] == direct.cycles[-1].top1 and reward == direct.reward
+        assert info["position_error_m"] >= 0 and 0 <= info["heading_error_deg"] <= 180
+    robot.planner = None
