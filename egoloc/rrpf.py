@@ -62,12 +62,9 @@ def classify_kernel(particles, cls, table, grid, cos_bounds):
 def turn(c, s, ca, sa, delta):
     """Unit vector (c, s) rotated by the angle with cosine/sine (ca, sa) and then by the small
     angle ``delta`` rad, whose cos/sin come from their Taylor series to delta^8 / delta^9
-    (angle error < 1e-9 for |delta| < 0.55 rad; libm past 0.75 rad, which only a motion noise
-    far above the default reaches); renormalised by one Newton step."""
-    if abs(delta) > 0.75:                 # beyond the series' range (huge motion noise)
-        cd, sd = math.cos(delta), math.sin(delta)
-        ct, st = ca * cd - sa * sd, sa * cd + ca * sd
-        return c * ct - s * st, s * ct + c * st
+    (angle error < 1e-9 for |delta| < 0.55 rad and < 1e-4 rad up to 1.75 rad, five times the
+    largest rotation noise sd RRPF accepts); renormalised by one Newton step. No branch: the
+    loop that calls it vectorises."""
     d2 = delta * delta
     cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
                                                        * (1.0 - d2 * (1.0 / 56.0))))
@@ -82,6 +79,7 @@ def turn(c, s, ca, sa, delta):
 
 
 COLLISIONS = ("stop", "die", "bump")   # what an obstacle on a particle's drive does
+MAX_TURN_SD_DEG = 20.0   # keeps 5-sigma turn noise (1.75 rad) inside ``turn``'s series
 
 
 @njit(cache=True, error_model="numpy")
@@ -98,18 +96,22 @@ def predict_kernel(particles, cls, ca, sa, rot_sd, fwd, fwd_sd, z, collision, bu
     x, y, c, s = particles[0], particles[1], particles[2], particles[3]
     x0, y0, inv_res, nx, ny = grid
     n = x.shape[0]
-    for i in range(n):
-        ci, si = turn(c[i], s[i], ca, sa, rot_sd * z[i])
-        f = max(0.0, fwd + fwd_sd * z[n + i])
-        done = free_run(x[i], y[i], ci, si, f, clearance, nx, ny, x0, y0, inv_res) \
-            if f > 0.0 else 0.0
-        xi, yi = x[i] + done * ci, y[i] + done * si
-        x[i], y[i], c[i], s[i] = xi, yi, ci, si
-        hit = done < f
-        k = table[raster_cell(xi, yi, grid)]
-        dead = (collision == 1 and hit) or (collision == 2 and bumped >= 0
-                                            and hit != (bumped == 1))
-        cls[i] = k + heading_bin(ci, si, cos_bounds) if k >= 0 and not dead else -1
+    for i in range(n):                    # the turn: branch-free, vectorises
+        c[i], s[i] = turn(c[i], s[i], ca, sa, rot_sd * z[i])
+    hit = np.zeros(n, np.bool_)
+    if fwd > 0.0:                         # the drive: a walk per particle
+        for i in range(n):
+            f = max(0.0, fwd + fwd_sd * z[n + i])
+            done = free_run(x[i], y[i], c[i], s[i], f, clearance, nx, ny, x0, y0, inv_res) \
+                if f > 0.0 else 0.0
+            x[i] += done * c[i]
+            y[i] += done * s[i]
+            hit[i] = done < f
+    for i in range(n):                    # the class: a gather from the table
+        k = table[raster_cell(x[i], y[i], grid)]
+        dead = (collision == 1 and hit[i]) or (collision == 2 and bumped >= 0
+                                               and hit[i] != (bumped == 1))
+        cls[i] = k + heading_bin(c[i], s[i], cos_bounds) if k >= 0 and not dead else -1
 
 
 @njit(cache=True, error_model="numpy")
@@ -252,6 +254,10 @@ class RRPF:
             raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
         if not tau > 0:
             raise ValueError(f"tau must be > 0, got {tau}")
+        noise = ws.motion_noise if motion_noise is None else motion_noise
+        if noise.sd(180.0, 0.0)[0] > MAX_TURN_SD_DEG:
+            raise ValueError(f"the filter's rotation noise sd at 180 deg is "
+                             f"{noise.sd(180.0, 0.0)[0]:g} deg; at most {MAX_TURN_SD_DEG:g}")
         raster_per_cell = places.cell_m / ws.raster_res
         if abs(raster_per_cell - round(raster_per_cell)) > 1e-9 or not np.allclose(places.origin, ws.raster_origin):
             raise ValueError("place cells must be aligned with the workspace's free raster")

@@ -114,6 +114,14 @@ def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot, co
     np.testing.assert_array_equal(pooled, ref)
 
 
+def test_turn_noise_beyond_the_series_range_is_refused(ws801, places):
+    from egoloc.workspace.motion import MotionNoise
+    with pytest.raises(ValueError, match="at most 20"):
+        rrpf.RRPF(ws801, places, motion_noise=MotionNoise(5.0, 0.1))
+    c, s = rrpf.turn(1.0, 0.0, 1.0, 0.0, 1.75)
+    assert abs(math.atan2(s, c) - 1.75) < 1e-4
+
+
 def test_small_turn_is_exact_enough():
     for delta in np.linspace(-0.55, 0.55, 111):
         c, s = rrpf.turn(math.cos(0.3), math.sin(0.3), math.cos(1.1), math.sin(1.1), delta)
