@@ -3,6 +3,7 @@ non-zero exit (or works), nothing half-written is left, and no result is replace
 with other settings unless --force."""
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -220,11 +221,13 @@ def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "egoloc", "dataset", "ws801", "--train",
                              "200000", "--root", str(tmp_path)], stderr=subprocess.PIPE,
                             stdout=subprocess.PIPE, env=env, text=True)
-    deadline = time.time() + 60
+    # wait until the bar shows a finished chunk: the kernels are compiled by then (a Ctrl-C
+    # that lands inside Numba's compiler callbacks is swallowed there, see the notes)
+    deadline = time.time() + 180
     seen = ""
-    while "view" not in seen and time.time() < deadline:     # the progress bar is running
+    while not re.search(r"\b[1-9]\d{3,}/200000", seen) and time.time() < deadline:
         seen += proc.stderr.read(1)
-    time.sleep(1.0)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     lines = [line for line in err.replace("\r", "\n").splitlines()
