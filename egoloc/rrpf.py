@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from egoloc.workspace.motion import free_run
+from egoloc.workspace.motion import free_run, raster_cell
 
 WEIGHTS = ("score", "square", "exp", "latest")   # resampling weight = f(particle score)
 
@@ -33,18 +33,6 @@ def heading_bin(c, s, cos_bounds):
     for k in range(len(cos_bounds)):
         b += c <= cos_bounds[k]
     return b
-
-
-@njit(cache=True, error_model="numpy")
-def raster_cell(x, y, grid):
-    """Flat index of the free-raster cell holding (x, y), or nx * ny (the table's sentinel)
-    off the raster; grid = (x0 m, y0 m, 1 / resolution 1/m, nx, ny)."""
-    x0, y0, inv_res, nx, ny = grid
-    fx = (x - x0) * inv_res
-    fy = (y - y0) * inv_res
-    inside = (fx >= 0.0) & (fx < nx) & (fy >= 0.0) & (fy < ny)
-    j = min(max(int(fy), 0), ny - 1) * nx + min(max(int(fx), 0), nx - 1)
-    return j if inside else nx * ny
 
 
 @njit(cache=True, error_model="numpy")
@@ -254,10 +242,11 @@ class RRPF:
             raise ValueError(f"collision must be one of {COLLISIONS}, got {collision!r}")
         if not tau > 0:
             raise ValueError(f"tau must be > 0, got {tau}")
-        noise = ws.motion_noise if motion_noise is None else motion_noise
-        if noise.sd(180.0, 0.0)[0] > MAX_TURN_SD_DEG:
-            raise ValueError(f"the filter's rotation noise sd at 180 deg is "
-                             f"{noise.sd(180.0, 0.0)[0]:g} deg; at most {MAX_TURN_SD_DEG:g}")
+        motion_noise = ws.motion_noise if motion_noise is None else motion_noise
+        turn_sd = motion_noise.sd(180.0, 0.0)[0]
+        if turn_sd > MAX_TURN_SD_DEG:
+            raise ValueError(f"the filter's rotation noise sd at 180 deg is {turn_sd:g} deg; "
+                             f"at most {MAX_TURN_SD_DEG:g}")
         raster_per_cell = places.cell_m / ws.raster_res
         if abs(raster_per_cell - round(raster_per_cell)) > 1e-9 or not np.allclose(places.origin, ws.raster_origin):
             raise ValueError("place cells must be aligned with the workspace's free raster")
@@ -265,7 +254,7 @@ class RRPF:
             raise ValueError(f"needs an even number of bins <= 1024, got {places.n_bins}")
         self.ws, self.places, self.n = ws, places, int(n_particles)
         self.n_classes = places.n_classes
-        self.motion_noise = ws.motion_noise if motion_noise is None else motion_noise
+        self.motion_noise = motion_noise
         self.collision, self.weight, self.tau, self.carry = collision, weight, tau, carry
         iy, ix = np.indices(ws.free_map.shape)
         step = int(round(raster_per_cell))
@@ -361,17 +350,21 @@ class RRPF:
             self._pooled_fresh = True
         return total
 
-    def class_scores(self):
-        """(K,) float64: max particle score per class, 0 for a class without particles."""
-        if not self._pooled_fresh:             # after reset or predict; update pools itself
+    def _pool(self):
+        """The pooled class scores, recomputed only after reset or predict (update pools)."""
+        if not self._pooled_fresh:
             pool_kernel(self._cls, self._particles[4], self._pooled)
             self._pooled_fresh = True
-        return self._pooled.copy()
+        return self._pooled
+
+    def class_scores(self):
+        """(K,) float64: max particle score per class, 0 for a class without particles."""
+        return self._pool().copy()
 
     def top1(self):
         """The class of highest pooled score; ties go to the class holding the most particles,
         and any tie left to one drawn uniformly at this update (never by class id)."""
-        pooled = self.class_scores()
+        pooled = self._pool()
         best = np.flatnonzero(pooled == pooled.max())
         if len(best) > 1:
             mass = np.bincount(self._cls[self._cls >= 0], minlength=self.n_classes)[best]

@@ -40,6 +40,28 @@ def _synthetic(n, n_classes, rng):
     return maps, y
 
 
+def _perceived_histogram(ws, n_views):
+    """(places, a histogram classifier fit on ``n_views`` perceived views of ``ws``): random
+    free poses (seed 0) through the default segmentation noise (seed 1)."""
+    from egoloc.histogram import HistogramClassifier
+    from egoloc.places import GridPlaces
+    from egoloc.scene_graph import parse
+    from egoloc.workspace import SegmentationNoise
+    places = GridPlaces(ws)
+    poses = ws.sample_free_poses(n_views, np.random.default_rng(0))
+    views, ids = ws.render_many(poses, True)
+    noise, rng = SegmentationNoise(), np.random.default_rng(1)
+    clf = HistogramClassifier(places.n_classes).fit(
+        [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
+    return places, clf
+
+
+@pytest.fixture(scope="session")
+def perceived_histogram():
+    """``perceived_histogram(ws, n_views)`` -> (places, fitted histogram classifier)."""
+    return _perceived_histogram
+
+
 @pytest.fixture(scope="session")
 def synthetic_places():
     """300 synthetic ego-maps of 6 learnable classes (maps, y)."""

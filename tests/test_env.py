@@ -8,24 +8,16 @@ from gymnasium.utils.env_checker import check_env
 from egoloc import env as egoloc_env
 from egoloc.episode import TABLE1_ACTIONS, Robot
 from egoloc.experiments.policy_study import FixedAction
-from egoloc.histogram import HistogramClassifier
-from egoloc.places import GridPlaces
 from egoloc.planner import NNQPlanner
 from egoloc.rrpf import RRPF
-from egoloc.scene_graph import parse
 from egoloc.workspace import SegmentationNoise
 
 
 @pytest.fixture(scope="module")
-def robot(presets):
+def robot(presets, perceived_histogram):
     """ws806 with a histogram classifier fit on 400 perceived views, 1,000 particles."""
     ws = presets["ws806"]
-    places = GridPlaces(ws)
-    poses = ws.sample_free_poses(400, np.random.default_rng(0))
-    views, ids = ws.render_many(poses, True)
-    noise, rng = SegmentationNoise(), np.random.default_rng(1)
-    clf = HistogramClassifier(places.n_classes).fit(
-        [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
+    places, clf = perceived_histogram(ws, 400)
     return Robot(ws, places, clf, RRPF(ws, places, 1000, seed=0), None, SegmentationNoise(),
                  TABLE1_ACTIONS, 4)
 

@@ -2,26 +2,16 @@ import numpy as np
 import pytest
 
 from egoloc.episode import TABLE1_ACTIONS, Robot
-from egoloc.histogram import HistogramClassifier
-from egoloc.places import GridPlaces
 from egoloc.planner import NNQPlanner
 from egoloc.rrpf import RRPF
-from egoloc.scene_graph import parse
 from egoloc.workspace import SegmentationNoise
 
 
 @pytest.fixture(scope="module")
-def robot_parts(presets):
+def robot_parts(presets, perceived_histogram):
     """ws806 with a histogram classifier fitted on 600 perceived views."""
     ws = presets["ws806"]
-    places = GridPlaces(ws)
-    poses = ws.sample_free_poses(600, np.random.default_rng(0))
-    views, ids = ws.render_many(poses, True)
-    noise = SegmentationNoise()
-    rng = np.random.default_rng(1)
-    maps = [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
-    clf = HistogramClassifier(places.n_classes).fit(maps, places.classify(poses))
-    return ws, places, clf
+    return (ws, *perceived_histogram(ws, 600))
 
 
 def make_robot(parts, seed=0):

@@ -6,20 +6,10 @@ import numpy as np
 
 from egoloc import classifiers
 from egoloc.experiments import longterm
-from egoloc.histogram import HistogramClassifier
-from egoloc.places import GridPlaces
-from egoloc.scene_graph import parse
-from egoloc.workspace import SegmentationNoise
 
 
-def test_walk_metrics_add_up(presets, tmp_path):
-    ws = presets["ws806"]
-    places = GridPlaces(ws)
-    poses = ws.sample_free_poses(300, np.random.default_rng(0))
-    views, ids = ws.render_many(poses, True)
-    noise, rng = SegmentationNoise(), np.random.default_rng(1)
-    clf = HistogramClassifier(places.n_classes).fit(
-        [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places.classify(poses))
+def test_walk_metrics_add_up(presets, perceived_histogram, tmp_path):
+    _, clf = perceived_histogram(presets["ws806"], 300)
     path = classifiers.model_path("ws806", "histogram", root=str(tmp_path / "train"))
     os.makedirs(os.path.dirname(path))
     clf.save(path, classifiers.provenance("ws806", "grid", "none"))

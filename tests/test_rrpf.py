@@ -232,12 +232,18 @@ def test_episode_replays_alike_when_a_pool_runs_out(ws801, places):
         np.testing.assert_array_equal(a[key], b[key])
 
 
-def test_class_scores_is_max_pool(ws801, places):
-    pf = rrpf.RRPF(ws801, places, n_particles=5000, seed=2)
-    rng = np.random.default_rng(3)
+def driven_filter(ws, places, n_particles, seed, rng_seed):
+    """A filter after three random turns with 0.5 m drives, each followed by a random view."""
+    pf = rrpf.RRPF(ws, places, n_particles=n_particles, seed=seed)
+    rng = np.random.default_rng(rng_seed)
     for _ in range(3):
         pf.predict((rng.uniform(-170, 170), 0.5))
         pf.update(reciprocal_ranks(rng.standard_normal(places.n_classes)))
+    return pf
+
+
+def test_class_scores_is_max_pool(ws801, places):
+    pf = driven_filter(ws801, places, 5000, 2, 3)
     st = pf.state()
     ref = np.zeros(places.n_classes)
     for k, sc in zip(st["cls"], st["score"]):
@@ -273,11 +279,7 @@ def test_fusion_beats_single_view():
 
 
 def test_pose_estimate_is_the_weighted_mean_of_the_top1_class(ws801, places):
-    pf = rrpf.RRPF(ws801, places, n_particles=3000, seed=4)
-    rng = np.random.default_rng(9)
-    for _ in range(3):
-        pf.predict((rng.uniform(-170, 170), 0.5))
-        pf.update(reciprocal_ranks(rng.standard_normal(places.n_classes)))
+    pf = driven_filter(ws801, places, 3000, 4, 9)
     st, top = pf.state(), pf.top1()
     xs, ys, hs, ws_ = [], [], [], []
     for x, y, c, s, sc, k in zip(st["x"], st["y"], st["c"], st["s"], st["score"], st["cls"]):

@@ -135,7 +135,7 @@ class NumpyRRPF(RRPF):
         self._theta, self._cls = self._theta[idx], cls[idx]
         return total
 
-    def class_scores(self):
+    def _pool(self):
         out = np.zeros(self.n_classes)
         alive = self._cls >= 0
         np.maximum.at(out, self._cls[alive], self._particles[4][alive])

@@ -84,11 +84,23 @@ def free_run(x, y, c, s, distance, clear, nx, ny, x0, y0, inv_res):
     return 0.0
 
 
+@njit(cache=True, error_model="numpy")
+def raster_cell(x, y, grid):
+    """Flat index of the free-raster cell holding (x, y), or nx * ny (the table's sentinel)
+    off the raster; grid = (x0 m, y0 m, 1 / resolution 1/m, nx, ny)."""
+    x0, y0, inv_res, nx, ny = grid
+    fx = (x - x0) * inv_res
+    fy = (y - y0) * inv_res
+    inside = (fx >= 0.0) & (fx < nx) & (fy >= 0.0) & (fy < ny)
+    j = min(max(int(fy), 0), ny - 1) * nx + min(max(int(fx), 0), nx - 1)
+    return j if inside else nx * ny
+
+
 @njit(cache=True, inline="always")
 def _cell_free(x, y, clear, nx, ny, x0, y0, inv_res):
     """The raster cell of (x, y) is free (off the raster: no)."""
-    ix, iy = int(np.floor((x - x0) * inv_res)), int(np.floor((y - y0) * inv_res))
-    return 0 <= ix < nx and 0 <= iy < ny and clear[iy * nx + ix] >= 0
+    j = raster_cell(x, y, (x0, y0, inv_res, nx, ny))
+    return j < nx * ny and clear[j] >= 0
 
 
 @njit(cache=True, inline="always")
