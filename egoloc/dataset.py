@@ -185,7 +185,7 @@ def load(path, ws=None, expect=None):
     from egoloc import workspace
     from egoloc.places import KMeansPlaces
     from egoloc.workspace.world import SIM_VERSION
-    rebuild = f"delete {path} and rerun"
+    rebuild = "delete it, and the next run rebuilds it"
     want = {"sim_version": SIM_VERSION}
     if expect is not None:
         want["dataset"] = asdict(expect)

@@ -7,8 +7,9 @@ writers never share a temporary name.
 
 Artifacts (datasets, classifiers, planners) are ``.npz`` files holding, beside their arrays, a
 ``__meta__`` JSON string: kind, format version, the config that made them and a SHA-256
-checksum of that config and of every array (name, dtype, shape, bytes). ``read_npz`` verifies all of it and raises
-``ArtifactError``, one line naming the file, what is wrong and the command that rebuilds it.
+checksum of that config and of every array (name, dtype, shape, bytes). ``read_npz`` verifies
+all of it and raises ``ArtifactError``, one line naming the file, what is wrong and how to
+rebuild it.
 Loading never unpickles (``allow_pickle=False``).
 """
 from __future__ import annotations
@@ -121,11 +122,12 @@ def write_npz(path, kind, version, config, arrays):
     return digest
 
 
-def read_npz(path, kind, version, rebuild, expect=None):
+def read_npz(path, kind, version, remedy, expect=None):
     """(arrays dict, meta) of an artifact written by ``write_npz``, verified: readable, the
     right kind and version, an intact checksum, and config values equal to ``expect`` (a dict
-    of the fields that must match). ``rebuild`` is the command named in the error."""
-    fix = f"; rebuild it with `{rebuild}`"
+    of the fields that must match). ``remedy`` ends every error (say, "rebuild it with
+    `egoloc train ws801`")."""
+    fix = f"; {remedy}"
     if not os.path.isfile(path):
         raise ArtifactError(f"{path} not found{fix}")
     try:

@@ -218,7 +218,8 @@ class GCNClassifier:
     @classmethod
     def load(cls, path, expect=None, rebuild="egoloc train") -> "GCNClassifier":
         """A classifier written by ``save``, verified (``expect``: provenance it must carry)."""
-        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, rebuild, expect)
+        remedy = f"rebuild it with `{rebuild}`"
+        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, remedy, expect)
         try:
             config = GCNConfig(**meta["config"]["model"])
             model = _build(config)
@@ -227,7 +228,7 @@ class GCNClassifier:
             clf = cls(config, progress=False, extra=meta["config"]["extra"])._set_model(model)
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
             raise ArtifactError(f"{path} holds an inconsistent GCN ({type(e).__name__}); "
-                                f"rebuild it with `{rebuild}`") from None
+                                f"{remedy}") from None
         clf.checksum_ = meta["checksum"]
         return clf
 

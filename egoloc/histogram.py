@@ -97,12 +97,13 @@ class HistogramClassifier:
     @classmethod
     def load(cls, path, expect=None, rebuild="egoloc train") -> "HistogramClassifier":
         """A classifier written by ``save``, verified (``expect``: provenance it must carry)."""
-        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, rebuild, expect)
+        remedy = f"rebuild it with `{rebuild}`"
+        arrays, meta = read_npz(path, KIND, FORMAT_VERSION, remedy, expect)
         try:
             clf = cls(int(meta["config"]["n_classes"]))._set(arrays["train_desc"],
                                                              arrays["train_y"])
         except (KeyError, TypeError, ValueError, IndexError) as e:
-            raise ArtifactError(f"{path} holds an inconsistent histogram model ({e}); rebuild "
-                                f"it with `{rebuild}`") from None
+            raise ArtifactError(f"{path} holds an inconsistent histogram model ({e}); "
+                                f"{remedy}") from None
         clf.checksum_ = meta["checksum"]
         return clf

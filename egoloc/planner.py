@@ -422,15 +422,16 @@ class NNQPlanner:
     def load(cls, path, expect=None, rebuild="make reproduce"):
         """Planner saved by `save`, verified (``expect``: provenance values it must carry);
         the index is rebuilt by re-inserting items in id order."""
-        arrays, meta = read_npz(path, "planner", FORMAT_VERSION, rebuild, expect)
+        remedy = f"rebuild it with `{rebuild}`"
+        arrays, meta = read_npz(path, "planner", FORMAT_VERSION, remedy, expect)
         config = meta["config"]
         try:
             planner = cls(**config["params"])
             planner.add_items(arrays["words"], arrays["actions"], arrays["q"])
             planner._rng.bit_generator.state = config["rng_state"]
         except (KeyError, TypeError, ValueError) as e:
-            raise ArtifactError(f"{path} holds an inconsistent planner ({e}); rebuild it with "
-                                f"`{rebuild}`") from None
+            raise ArtifactError(f"{path} holds an inconsistent planner ({e}); "
+                                f"{remedy}") from None
         planner.checksum_ = meta["checksum"]
         return planner
 
