@@ -267,12 +267,8 @@ def main(argv=None):
         return 2
     try:
         print(args.func(args))
-    except KeyboardInterrupt:
-        print(f"egoloc {args.command}: interrupted; no half-written file was kept",
-              file=sys.stderr)
-        return 130
-    except SystemError as e:       # Ctrl-C inside a Numba kernel surfaces as SystemError
-        if not isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
+    except (KeyboardInterrupt, SystemError) as e:
+        if not _interrupted(e):
             raise
         print(f"egoloc {args.command}: interrupted; no half-written file was kept",
               file=sys.stderr)
@@ -283,6 +279,16 @@ def main(argv=None):
         print(f"egoloc {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     return 0
+
+
+def _interrupted(e):
+    """Whether `e` is a Ctrl-C. Inside a Numba kernel (e.g. while it boxes a returned array) the
+    KeyboardInterrupt surfaces as a SystemError, possibly wrapped in another one: walk the chain."""
+    while e is not None:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
 
 
 def _one_line(e):

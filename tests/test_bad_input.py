@@ -237,6 +237,29 @@ def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     assert files_under(tmp_path) == []
 
 
+def test_ctrl_c_wrapped_by_numba_is_still_an_interrupt(monkeypatch, capsys):
+    # what CI met: a Ctrl-C while a kernel boxes its returned array surfaces as a SystemError
+    # caused by another SystemError caused by the KeyboardInterrupt
+    def interrupted_twice(args):
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as e:
+                raise SystemError("_numba_unpickle returned a result with an exception set") from e
+        except SystemError as e:
+            raise SystemError("CPUDispatcher returned a result with an exception set") from e
+
+    def other_system_error(args):
+        raise SystemError("not an interrupt")
+
+    monkeypatch.setattr("egoloc.cli.cmd_demo", interrupted_twice)
+    assert run_cli(capsys, ["demo"]) == (130, ["egoloc demo: interrupted; no half-written "
+                                                "file was kept"])
+    monkeypatch.setattr("egoloc.cli.cmd_demo", other_system_error)
+    with pytest.raises(SystemError, match="not an interrupt"):
+        main(["demo"])
+
+
 def test_damaged_results_config_and_artifact_header_are_one_line(work, capsys):
     out = work / "walk"
     out.mkdir()
