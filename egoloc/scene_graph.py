@@ -70,13 +70,13 @@ def _find(parent, i):
 
 
 @njit(cache=True)
-def label_regions(img):
+def label_regions(img, with_comp=True):
     """8-connected regions of equal label, by union-find over the runs of each row.
 
-    Returns comp (H, W) int32 region id per pixel, and per region: label, area (px),
-    bounding box (u0, v0, u1, v1) inclusive and first pixel (flat index v * W + u), as (n,),
-    (n,), (n, 4) and (n,) int64 arrays; regions are numbered in raster order of their first
-    pixel.
+    Returns comp (H, W) int32 region id per pixel ((0, 0) without ``with_comp``), and per
+    region: label, area (px), bounding box (u0, v0, u1, v1) inclusive and first pixel (flat
+    index v * W + u), as (n,), (n,), (n, 4) and (n,) int64 arrays; regions are numbered in
+    raster order of their first pixel.
     """
     h, w = img.shape
     max_runs = h * w
@@ -109,7 +109,7 @@ def label_regions(img):
             n_runs += 1
             u = e + 1
         prev0, prev1 = row0, n_runs
-    comp = np.empty((h, w), np.int32)
+    comp = np.empty((h, w) if with_comp else (0, 0), np.int32)
     ids = np.full(n_runs, -1, np.int64)
     n = 0
     first = np.empty(n_runs, np.int64)
@@ -129,7 +129,8 @@ def label_regions(img):
     for r in range(n_runs):
         k = ids[_find(parent, r)]
         v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
-        comp[v, u0:u1 + 1] = k
+        if with_comp:
+            comp[v, u0:u1 + 1] = k
         label[k] = img[v, u0]
         area[k] += u1 - u0 + 1
         bbox[k, 0] = min(bbox[k, 0], u0)
@@ -156,23 +157,42 @@ def parse(labels: np.ndarray, min_area: int = 100) -> EgoMap:
     H, W = labels.shape
     if labels.size and labels.max() >= N_LABELS:
         raise ValueError(f"labels must be in 0..{N_LABELS - 1}, got {labels.max()}")
-    _, region_label, area, bbox, _ = label_regions(np.ascontiguousarray(labels))
-    keep = np.nonzero(area >= min_area)[0]
-    keep = keep[np.argsort(region_label[keep], kind="stable")]
-    lab = region_label[keep]
-    u0, v0, u1, v1 = bbox[keep].T
+    _, region_label, area, bbox, _ = label_regions(np.ascontiguousarray(labels), False)
+    keep, features, edge_index = _graph(region_label, area, bbox, min_area, H, W)
+    return EgoMap(one_hot(features), edge_index, region_label[keep], bbox[keep])
 
-    # size: bbox area S against S_o = H W / 16; integer arithmetic, no rounding
-    s16 = 16 * (u1 - u0 + 1) * (v1 - v0 + 1)
-    size = (s16 >= H * W).astype(np.int64) + (s16 >= 6 * H * W)
-    # location: bbox centre ((u0 + u1 + 1) / 2 in pixel-edge coordinates) in a 3x3 grid
-    col = 3 * (u0 + u1 + 1) // (2 * W)
-    row = 3 * (v0 + v1 + 1) // (2 * H)
-    features = lab * (N_SIZES * N_LOCATIONS) + size * N_LOCATIONS + row * 3 + col
 
-    x = one_hot(features)
-    overlap = ((u0[:, None] <= u1[None, :]) & (u0[None, :] <= u1[:, None])
-               & (v0[:, None] <= v1[None, :]) & (v0[None, :] <= v1[:, None]))
-    np.fill_diagonal(overlap, False)
-    edge_index = np.stack(np.nonzero(overlap)).astype(np.int64).reshape(2, -1)
-    return EgoMap(x, edge_index, lab.copy(), bbox[keep])
+@njit(cache=True)
+def _graph(region_label, area, bbox, min_area, H, W):
+    """Nodes kept (regions of >= min_area px, ordered by label, then by region id), their
+    feature ids and the (2, m) directed edges between nodes whose bounding boxes overlap."""
+    keep = np.empty(len(area), np.int64)
+    n = 0
+    for lab in range(N_LABELS):
+        for k in range(len(area)):
+            if region_label[k] == lab and area[k] >= min_area:
+                keep[n] = k
+                n += 1
+    keep = keep[:n]
+    features = np.empty(n, np.int64)
+    for i in range(n):
+        u0, v0, u1, v1 = bbox[keep[i], 0], bbox[keep[i], 1], bbox[keep[i], 2], bbox[keep[i], 3]
+        # size: bbox area S against S_o = H W / 16; integer arithmetic, no rounding
+        s16 = 16 * (u1 - u0 + 1) * (v1 - v0 + 1)
+        size = (s16 >= H * W) + (s16 >= 6 * H * W)
+        # location: bbox centre ((u0 + u1 + 1) / 2 in pixel-edge coordinates) in a 3x3 grid
+        col = 3 * (u0 + u1 + 1) // (2 * W)
+        row = 3 * (v0 + v1 + 1) // (2 * H)
+        features[i] = (region_label[keep[i]] * (N_SIZES * N_LOCATIONS) + size * N_LOCATIONS
+                       + row * 3 + col)
+    edges = np.empty((2, n * (n - 1)), np.int64)
+    m = 0
+    for i in range(n):
+        a = bbox[keep[i]]
+        for j in range(n):
+            b = bbox[keep[j]]
+            if i != j and a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                edges[0, m], edges[1, m] = i, j
+                m += 1
+    return keep, features, edges[:, :m].copy()
+

@@ -1,9 +1,11 @@
+import cv2
 import numpy as np
 import pytest
 
 from egoloc import LABEL_ID
 
-from egoloc.workspace.noise import SegmentationNoise, confusion_matrix, mean_iou, pixel_accuracy
+from egoloc.workspace.noise import (CONFUSION, SegmentationNoise, class_iou, confusion_matrix,
+                                    confused, pixel_accuracy)
 
 
 @pytest.fixture(scope="module")
@@ -17,13 +19,50 @@ def clean_views(views_and_ids):
     return {name: v[0] for name, v in views_and_ids.items()}
 
 
-def test_default_noise_is_pspnet_like_on_every_preset(views_and_ids):
+@pytest.fixture(scope="module")
+def perceived_views(views_and_ids):
     noise = SegmentationNoise()          # the default every later stage uses
-    for name, (views, ids) in views_and_ids.items():
-        noisy = np.stack([noise(v, None, i) for v, i in zip(views, ids)])
+    return {name: np.stack([noise(v, None, i) for v, i in zip(views, ids)])
+            for name, (views, ids) in views_and_ids.items()}
+
+
+def test_default_noise_is_pspnet_like_on_every_preset(clean_views, perceived_views):
+    for name, views in clean_views.items():
+        noisy = perceived_views[name]
         acc = pixel_accuracy(views, noisy)
         assert 0.78 <= acc <= 0.82, (name, acc)
-        assert 0.3 < mean_iou(confusion_matrix(views, noisy)) < 0.75
+        iou = class_iou(confusion_matrix(views, noisy))
+        # over 10 meta labels above PSPNet's 0.4168 over 150 classes
+        assert 0.42 < np.nanmean(iou) < 0.8, (name, iou)
+        # the large surfaces mostly right: most of their pixels kept, the objects' less so
+        conf = confusion_matrix(views, noisy)
+        recall = np.diag(conf) / np.maximum(conf.sum(1), 1)
+        structure = [LABEL_ID[k] for k in ("wall", "floor", "ceiling")]
+        assert recall[structure].min() > 0.7, (name, recall)
+        assert recall[structure].min() > np.mean(np.delete(recall, structure)) + 0.1, (name, recall)
+
+
+def boundary_band(view, px):
+    """Pixels within ``px`` pixels of a label boundary of a clean view."""
+    edge = cv2.morphologyEx(view, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    return cv2.dilate(edge.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def test_errors_lie_along_boundaries_and_on_small_objects(clean_views, perceived_views):
+    from egoloc.scene_graph import label_regions
+    views, noisy = clean_views["ws801"][:150], perceived_views["ws801"][:150]
+    band = np.stack([boundary_band(v, 8) for v in views])
+    wrong = views != noisy
+    # the band holds a minority of the pixels but most of the errors, at 3x the error rate
+    assert band.mean() < 0.5 and (wrong & band).sum() > 0.55 * wrong.sum()
+    assert wrong[band].mean() > 3 * wrong[~band].mean(), (wrong[band].mean(), wrong[~band].mean())
+    small, large = [], []           # fraction of each clean region read wrong
+    for v, w in zip(views, wrong):
+        comp, _, area, _, _ = label_regions(v)
+        err = np.bincount(comp.ravel(), weights=w.ravel(), minlength=len(area)) / area
+        small += list(err[(area >= 100) & (area < 600)])
+        large += list(err[area >= 6000])
+    assert np.mean(small) > 2 * np.mean(large), (np.mean(small), np.mean(large))
 
 
 def test_level_zero_is_clean_and_noise_grows_with_level(clean_views):
@@ -48,19 +87,20 @@ def test_noise_is_seeded(clean_views):
 def test_objects_are_misread_consistently(presets):
     """The persistent part: an object misread in one view is misread the same way in
     another view of it; without box ids only the per-view part acts."""
+    from egoloc.scene_graph import label_regions
     ws = presets["ws801"]
-    noise = SegmentationNoise(seed=4, p_swap=0.0, p_miss=0.0, warp_px=0.0, jitter_px=0.0,
-                              n_blobs=0.0)
+    noise = SegmentationNoise(seed=4, p_object=0.4, p_swap=0.0, p_miss=0.0, warp_px=0.0,
+                              jitter_px=0.0, n_blobs=0.0)
     poses = ws.sample_free_poses(300, np.random.default_rng(2))
     views, ids = ws.render_many(poses, True)
     seen = {}
-    # furniture of labels that never touch a same-label neighbour (one box, one region)
-    single = np.isin(ws.boxes[:, 6], [LABEL_ID[k] for k in ("bed", "sofa", "tv", "table",
-                                                             "refrigerator")])
     for v, i in zip(views, ids):
         out = noise(v, None, i)
-        for box in np.unique(i[(v != out) & single[i]]):
-            seen.setdefault(int(box), set()).update(np.unique(out[(i == box) & (v != out)]).tolist())
+        comp = label_regions(v)[0]
+        for k in np.unique(comp[v != out]):
+            boxes = np.unique(i[comp == k])
+            if len(boxes) == 1 and v[comp == k][0] not in (0, 1, 2):   # one object, alone
+                seen.setdefault(int(boxes[0]), set()).update(np.unique(out[comp == k]).tolist())
     assert len(seen) >= 5
     assert all(len(labels) == 1 for labels in seen.values()), seen
     assert all((noise(v) == v).all() for v in views[:20])
@@ -77,6 +117,16 @@ def test_confusions_are_plausible():
     assert conf[L["sofa"], L["bed"]] > 20 * (conf[L["sofa"], L["refrigerator"]] + 1)
     assert conf[L["door"], L["wall"]] > 20 * (conf[L["door"], L["tv"]] + 1)
     assert conf[L["tv"], L["other"]] > 20 * (conf[L["tv"], L["bed"]] + 1)
+
+
+def test_confusions_follow_the_table():
+    rng = np.random.default_rng(0)
+    for true, row in CONFUSION.items():
+        picks = np.bincount([confused(true, u) for u in rng.random(4000)], minlength=10)
+        weights = np.zeros(10)
+        weights[list(row)] = list(row.values())
+        np.testing.assert_allclose(picks / 4000, weights / weights.sum(), atol=0.03)
+        assert picks[true] == 0
 
 
 @pytest.mark.parametrize("level", [-0.1, float("nan"), 4.5, float("inf")])

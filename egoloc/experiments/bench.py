@@ -17,6 +17,7 @@ import numpy as np
 
 from egoloc.experiments.common import make_robot, start_poses, stream
 from egoloc.fileio import write_csv, write_json, write_text
+from egoloc.labels import LABELS
 
 
 ROBOT_PARTS = ("A_preprocess", "B_filter", "C_plan", "D_retrain")
@@ -174,16 +175,14 @@ def components(cfg):
     poses = ws.sample_free_poses(cfg.n_views, np.random.default_rng(cfg.seed))
     ws.render(*poses[0])
     out["render_compile_s"] = time.perf_counter() - t0
-    out["render_views_per_s"] = 1.0 / _per_call(lambda p: ws.render(*p), poses)
+    out["worlds"] = world_speeds(cfg)
+    out.update(out["worlds"]["current"])
     views, ids = ws.render_many(poses, True)
     noise = SegmentationNoise()
     rng = np.random.default_rng(1)
     out["noise_ms_per_view"] = 1e3 * _per_call(lambda k: noise(views[k], rng, ids[k]),
                                                range(len(views)))
-    noisy = [noise(v, rng, i) for v, i in zip(views, ids)]
-    out["parses_per_s"] = 1.0 / _per_call(parse, noisy)
-    maps = [parse(v) for v in noisy]
-    out["nodes_per_map"] = float(np.mean([m.n_nodes for m in maps]))
+    maps = [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
 
     train_poses = ws.sample_free_poses(cfg.n_train_views, np.random.default_rng(cfg.seed + 1))
     tv, ti = ws.render_many(train_poses, True)
@@ -209,11 +208,37 @@ def components(cfg):
     return out
 
 
+def world_speeds(cfg, rounds=3):
+    """Renderer views/s (one thread), parses/s of perceived views and nodes per map, for the
+    current preset ``cfg.workspace`` and the same preset of simulator 3 (its boxes kept in
+    egoloc/workspace/reference/), timed interleaved round by round with the same kernels."""
+    from egoloc import workspace
+    from egoloc.scene_graph import parse
+    from egoloc.workspace import SegmentationNoise
+    from egoloc.workspace.world import Workspace
+    worlds = {"current": workspace.load(cfg.workspace),
+              "sim3": Workspace(workspace.reference_boxes(3, cfg.workspace), cfg.workspace)}
+    work = {}
+    for key, ws in worlds.items():
+        poses = ws.sample_free_poses(cfg.n_views, np.random.default_rng(cfg.seed))
+        views, ids = ws.render_many(poses, True)
+        noise, rng = SegmentationNoise(), np.random.default_rng(cfg.seed + 1)
+        work[key] = (ws, poses, [noise(v, rng, i) for v, i in zip(views, ids)])
+    best = {key: [np.inf, np.inf] for key in worlds}
+    for _ in range(rounds):
+        for key, (ws, poses, noisy) in work.items():
+            best[key][0] = min(best[key][0], _per_call(lambda p: ws.render(*p), poses, 1))
+            best[key][1] = min(best[key][1], _per_call(parse, noisy, 1))
+    return {key: {"render_views_per_s": 1.0 / best[key][0], "parses_per_s": 1.0 / best[key][1],
+                  "nodes_per_map": float(np.mean([parse(v).n_nodes for v in work[key][2]])),
+                  "boxes": len(work[key][0].boxes)} for key in worlds}
+
+
 def noise_quality(n_views=600, seed=0):
-    """Pixel accuracy and mIoU of the default segmentation noise per preset."""
+    """Pixel accuracy, mIoU and per-label IoU of the default segmentation noise per preset."""
     from egoloc import workspace
     from egoloc.workspace import SegmentationNoise
-    from egoloc.workspace.noise import confusion_matrix, mean_iou, pixel_accuracy
+    from egoloc.workspace.noise import class_iou, confusion_matrix, pixel_accuracy
     out = {}
     for name in workspace.PRESETS:
         ws = workspace.load(name)
@@ -221,8 +246,9 @@ def noise_quality(n_views=600, seed=0):
                                     True)
         noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
         noisy = np.stack([noise(v, rng, i) for v, i in zip(views, ids)])
+        iou = class_iou(confusion_matrix(views, noisy))
         out[name] = {"pixel_accuracy": pixel_accuracy(views, noisy),
-                     "miou": mean_iou(confusion_matrix(views, noisy))}
+                     "miou": float(np.nanmean(iou)), "class_iou": iou.tolist()}
     return out
 
 
@@ -259,9 +285,17 @@ def summary_markdown(c):
               f"{lo['entries_per_query']:.0f} -> {hi['entries_per_query']:.0f}, bounded by "
               f"m x posting cap), sparse brute force x{grow('brute_us_per_query'):.0f}, "
               f"scikit-learn x{grow('sklearn_brute_us'):.0f}."]
-    lines += ["", "Default segmentation noise, 600 random views per preset:", "",
-              "| preset | pixel accuracy | mIoU |", "|---|---|---|"]
-    lines += [f"| {k} | {v['pixel_accuracy']:.3f} | {v['miou']:.3f} |"
+    w = c["worlds"]
+    lines += ["", "Simulator 3's apartments against the current ones (same preset, same kernels, "
+              "timed interleaved):", "", "| world | boxes | renderer views/s (one thread) | "
+              "parses/s (perceived) | nodes per map (perceived) |", "|---|---|---|---|---|"]
+    lines += [f"| {key} | {v['boxes']} | {v['render_views_per_s']:.0f} | "
+              f"{v['parses_per_s']:.0f} | {v['nodes_per_map']:.1f} |" for key, v in w.items()]
+    lines += ["", "Default segmentation noise, 600 random views per preset (IoU per label):", "",
+              "| preset | pixel accuracy | mIoU | " + " | ".join(LABELS) + " |",
+              "|---|---|---|" + "---|" * len(LABELS)]
+    lines += [f"| {k} | {v['pixel_accuracy']:.3f} | {v['miou']:.3f} | " +
+              " | ".join("-" if x != x else f"{x:.2f}" for x in v["class_iou"]) + " |"
               for k, v in c["noise_quality"].items()]
     return "\n".join(lines)
 

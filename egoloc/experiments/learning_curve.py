@@ -1,4 +1,8 @@
-"""Single-view test accuracy against the number of training views (picks the dataset size)."""
+"""Single-view validation accuracy against training views and GCN width (picks both).
+
+Validation views are the last ``n_val`` views of the training stream: drawn like the
+training views, never trained on, and never the test views, which are left for Table 1.
+"""
 from __future__ import annotations
 
 import os
@@ -16,55 +20,75 @@ from egoloc.experiments.train import TrainConfig
 @dataclass(frozen=True)
 class CurveConfig:
     workspaces: tuple = ("ws806", "ws801")
-    sizes: tuple = (2_500, 5_000, 10_000, 20_000, 40_000)
-    n_test: int = 2_000
+    sizes: tuple = (10_000, 20_000, 40_000, 80_000, 160_000)
+    widths: tuple = (64, 256)       # GCN hidden widths; the histogram has none
+    n_val: int = 4_000
     seed: int = 0
 
 
 def run(config=CurveConfig(), out="runs/learning_curve", data_root="data", progress=True):
-    """Train every classifier on growing prefixes of one big training set; write
-    curve.json, curve.md and curve.png."""
+    """Train every classifier (the GCN at every width) on growing prefixes of one training
+    stream and score it on the stream's held-out tail; write curve.json, curve.md, curve.png."""
     rows = []
+    top = max(config.sizes)
     for ws in config.workspaces:
-        big = dataset.get(dataset.DatasetConfig(ws, max(config.sizes), config.n_test,
-                                                config.seed), root=data_root, progress=progress)
+        big = dataset.get(dataset.DatasetConfig(ws, top + config.n_val, 1, config.seed),
+                          root=data_root, progress=progress)
+        val_maps, val_y = big.train.maps[top:], big.train.y[top:]
         for n in config.sizes:
-            sub = dataset.Split(big.train.poses[:n], big.train.y[:n], big.train.maps[:n])
             for clf_name in CLASSIFIERS:
-                cfg = replace(TrainConfig(ws, clf_name, n_train=n), seed=config.seed)
-                clf = classifiers.fit(clf_name, sub.maps, sub.y, big.places.n_classes,
-                                      cfg.seed, False, **cfg.gcn_params())
-                acc = topk_accuracy(clf.scores_batch(big.test.maps), big.test.y)
-                rows.append({"workspace": ws, "classifier": clf_name, "n_train": n,
-                             "top1": acc[1], "top5": acc[5]})
-                if progress:
-                    print(rows[-1], flush=True)
+                for width in config.widths if clf_name == "gcn" else (None,):
+                    cfg = replace(TrainConfig(ws, clf_name, n_train=n), seed=config.seed,
+                                  hidden=width or TrainConfig.hidden)
+                    clf = classifiers.fit(clf_name, big.train.maps[:n], big.train.y[:n],
+                                          big.places.n_classes, cfg.seed, False,
+                                          **cfg.gcn_params())
+                    acc = topk_accuracy(clf.scores_batch(val_maps), val_y)
+                    rows.append({"workspace": ws, "classifier": clf_name, "width": width,
+                                 "n_train": n, "n_classes": big.places.n_classes,
+                                 "val_top1": acc[1], "val_top5": acc[5]})
+                    if progress:
+                        print(rows[-1], flush=True)
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "curve.json"), rows)
-    lines = ["| workspace | classifier | " + " | ".join(f"{n}" for n in config.sizes) + " |",
-             "|---|---|" + "---|" * len(config.sizes)]
-    for ws in config.workspaces:
-        for c in CLASSIFIERS:
-            vals = [r for r in rows if r["workspace"] == ws and r["classifier"] == c]
-            lines.append(f"| {ws} | {c} | " + " | ".join(f"{r['top1']:.3f}" for r in vals) + " |")
-    write_text(os.path.join(out, "curve.md"),
-               "Single-view top-1 on the test views against training views\n\n" +
-               "\n".join(lines) + "\n")
+    write_text(os.path.join(out, "curve.md"), curve_markdown(rows, config))
     _plot(rows, config, os.path.join(out, "curve.png"))
     return rows
 
 
+def _series(rows, config):
+    """(workspace, label, rows) per curve."""
+    for ws in config.workspaces:
+        for c in CLASSIFIERS:
+            for width in config.widths if c == "gcn" else (None,):
+                yield ws, c + (f" {width}" if width else ""), [
+                    r for r in rows if r["workspace"] == ws and r["classifier"] == c
+                    and r["width"] == width]
+
+
+def curve_markdown(rows, config):
+    lines = [f"Single-view top-1 on {config.n_val} validation views (the training stream's "
+             "held-out tail; not the test views) against training views", "",
+             "| workspace | classifier (GCN width) | " +
+             " | ".join(f"{n:,}" for n in config.sizes) + " |",
+             "|---|---|" + "---|" * len(config.sizes)]
+    for ws, label, vals in _series(rows, config):
+        lines.append(f"| {ws} | {label} | " +
+                     " | ".join(f"{r['val_top1']:.3f}" for r in vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _plot(rows, config, path):
     from egoloc import viz
-    fig, ax = viz.plt.subplots(figsize=(5, 3.5))
-    for ws in config.workspaces:
-        for c, style in zip(CLASSIFIERS, ("-o", "--s")):
-            vals = [r for r in rows if r["workspace"] == ws and r["classifier"] == c]
-            ax.plot([r["n_train"] for r in vals], [r["top1"] for r in vals], style,
-                    label=f"{ws} {c}")
+    fig, ax = viz.plt.subplots(figsize=(5.5, 3.8))
+    for ws, label, vals in _series(rows, config):
+        style = "--s" if label == "histogram" else ("-o" if label.endswith(str(max(config.widths)))
+                                                     else ":^")
+        ax.plot([r["n_train"] for r in vals], [r["val_top1"] for r in vals], style,
+                label=f"{ws} {label}")
     ax.set_xscale("log")
     ax.set_xlabel("training views")
-    ax.set_ylabel("single-view top-1")
+    ax.set_ylabel("single-view top-1 (validation)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     viz.save(fig, path)

@@ -8,6 +8,7 @@ import importlib
 
 _HOME = {"Workspace": "world", "RASTER_M": "world", "SIM_VERSION": "world",
          "PRESETS": "presets", "load": "presets", "generate": "presets",
+         "reference_boxes": "presets",
          "Camera": "render", "MotionNoise": "motion", "SegmentationNoise": "noise"}
 __all__ = list(_HOME)
 

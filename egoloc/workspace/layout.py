@@ -1,10 +1,17 @@
 """Procedural apartments made of labelled axis-aligned boxes.
 
 An apartment is a rectangle of ``nx x ny`` grid cells (2 m each by default) with a bare
-corridor along its long axis and a strip of rooms on each side: a living room facing a TV, a
-kitchen with a refrigerator, a bathroom, and several near-identical bedrooms (real homes repeat
-themselves). Every room opens onto the corridor through a doorway with a frame and an open door
-leaf; walls have real thickness (0.2 m outside, 0.1 m inside).
+corridor along its long axis and a strip of rooms on each side: a living room, a kitchen, a
+bathroom, bedrooms, and in bigger flats a study and a dining room. Every room opens onto the
+corridor through a doorway of varied width with a frame and an open door leaf; walls have
+real thickness (0.2 m outside, 0.1 m inside).
+
+Rooms are furnished by plausible rules, each item drawn with its own probability and size, so
+that no two rooms of a kind are alike: beds (with a headboard) against walls, nightstands
+beside them, desks with a chair and often a screen, tables with chairs around them, sofas
+facing a TV with a coffee table between, wardrobes, dressers, shelves, counters with upper
+cabinets, plants and lamps; small things stand on tables and counters; windows of varied size
+carry radiators and curtains; every room has a ceiling lamp and most have pictures and a rug.
 
 Boxes are rows ``(x0, y0, z0, x1, y1, z1, label)`` in metres, label ids from ``egoloc.LABELS``.
 """
@@ -130,141 +137,282 @@ def _wall_decor(b, room, sides, width, z0, z1, label, depth=0.03):
     return False
 
 
-def _bedroom(b, room, ext_sides):
-    double = b.rng.random() < 0.6
-    bw = 1.5 if double else 0.9
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        rect = _against_wall(b, room, side, bw, 2.0, 0.0, 0.55, BED)
+SIDES = ("S", "N", "W", "E")
+NORMAL = {"S": (0, 1), "N": (0, -1), "W": (1, 0), "E": (-1, 0)}   # into the room
+
+
+def _along(room, side, rect):
+    """Offset (m) of ``rect`` along ``side`` from the side's start."""
+    return rect[0] - room.rect[0] if side in "SN" else rect[1] - room.rect[1]
+
+
+def _on_some_wall(b, room, length, depth, z0, z1, label, sides=SIDES, tall_only=False):
+    """Place a box against the first of the shuffled ``sides`` with room for it;
+    (rect, side) or (None, None)."""
+    for side in b.rng.permutation(list(sides)):
+        rect = _against_wall(b, room, side, length, depth, z0, z1, label, tall_only=tall_only)
+        if rect is not None:
+            return rect, side
+    return None, None
+
+
+def _uniform(b, lo, hi):
+    return float(b.rng.uniform(lo, hi))
+
+
+def _items_on(b, rect, z, n_max):
+    """Up to ``n_max`` small things (books, vases, lamps, a microwave) standing on a surface
+    at height ``z``; they do not block the robot (they stand on furniture)."""
+    x0, y0, x1, y1 = rect
+    for _ in range(int(b.rng.integers(0, n_max + 1))):
+        w, d = min(_uniform(b, 0.1, 0.45), x1 - x0), min(_uniform(b, 0.1, 0.4), y1 - y0)
+        ix, iy = _uniform(b, x0, x1 - w), _uniform(b, y0, y1 - d)
+        b.add(ix, iy, z, ix + w, iy + d, z + _uniform(b, 0.08, 0.45), OTHER)
+
+
+def _chairs(b, room, table, n):
+    """Up to ``n`` chairs around a table: along its long sides, then at its ends."""
+    x0, y0, x1, y1 = table
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    long_x = x1 - x0 >= y1 - y0
+    spots = []
+    for off in (-0.3, 0.3) if n > 2 else (0.0,):
+        if long_x:
+            spots += [(cx + off * (x1 - x0), y0 - 0.3), (cx + off * (x1 - x0), y1 + 0.3)]
+        else:
+            spots += [(x0 - 0.3, cy + off * (y1 - y0)), (x1 + 0.3, cy + off * (y1 - y0))]
+    spots += [(x0 - 0.3, cy), (x1 + 0.3, cy)] if long_x else [(cx, y0 - 0.3), (cx, y1 + 0.3)]
+    for spot in spots[:n]:
+        _free_standing(b, room, 0.42, 0.42, _uniform(b, 0.8, 1.0), OTHER, center=spot)
+
+
+def _facing(b, room, side, rect, gap, w, d, z1, label):
+    """A free-standing box ``gap`` m out from a wall-standing ``rect`` (a chair at a desk,
+    a coffee table before a sofa)."""
+    nx, ny = NORMAL[side]
+    cx, cy = (rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2
+    w, d = (w, d) if side in "SN" else (d, w)
+    return _free_standing(b, room, w, d, z1, label, center=(cx + nx * gap, cy + ny * gap))
+
+
+def _windows(b, room, ext_sides):
+    """A window of varied size on each outside wall, often with a radiator below and
+    curtains beside it."""
+    for side in ext_sides:
+        w = _uniform(b, 0.7, 2.2)
+        sill = _uniform(b, 0.5, 1.1)
+        rect = _against_wall(b, room, side, w, 0.03, sill, min(sill + _uniform(b, 0.9, 1.5),
+                                                               2.3), OTHER, tall_only=True)
         if rect is None:
             continue
-        # nightstands beside the head of the bed
-        for off in (-0.5, bw + 0.05):
-            a = (rect[0] - room.rect[0] if side in "SN" else rect[1] - room.rect[1]) + off
-            _against_wall(b, room, side, 0.45, 0.4, 0.0, 0.55, OTHER, along=a - GAP)
-        _wall_decor(b, room, side, 0.8, 1.2, 1.7, OTHER)   # picture above the bed
-        break
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        if _against_wall(b, room, side, 1.2, 0.6, 0.0, 2.0, OTHER) is not None:
-            break                                              # wardrobe
-    if b.rng.random() < 0.5:
-        for side in b.rng.permutation(["S", "N", "W", "E"]):
-            desk = _against_wall(b, room, side, 1.1, 0.6, 0.0, 0.75, TABLE)
-            if desk is not None:
-                break
+        a = _along(room, side, rect)
+        if b.rng.random() < 0.6 and sill > 0.75:                 # radiator under it
+            _against_wall(b, room, side, min(w, 1.2), 0.1, 0.15, sill - 0.1, OTHER,
+                          along=a + (w - min(w, 1.2)) / 2)
+        if b.rng.random() < 0.4:                                 # curtains
+            for ca in (a - 0.25, a + w + 0.05):
+                _against_wall(b, room, side, 0.2, 0.08, 0.1, 2.4, OTHER, along=ca,
+                              tall_only=True)
+
+
+def _desk(b, room, monitor_p):
+    desk, side = _on_some_wall(b, room, _uniform(b, 1.0, 1.6), _uniform(b, 0.55, 0.75),
+                               0.0, 0.75, TABLE)
+    if desk is None:
+        return
+    _facing(b, room, side, desk, 0.65, 0.45, 0.45, _uniform(b, 0.85, 1.1), OTHER)   # chair
+    if b.rng.random() < monitor_p:                   # a screen on the desk
+        m = _wall_rect(room, side, _along(room, side, desk) + 0.2, 0.6, 0.1)
+        b.add(m[0], m[1], 0.8, m[2], m[3], 1.2, TV)
+    _items_on(b, desk, 0.75, 3)
+
+
+def _shelves(b, room, n, depth=0.35):
+    for _ in range(n):
+        _on_some_wall(b, room, _uniform(b, 0.6, 1.4), depth, 0.0, _uniform(b, 0.9, 2.1), OTHER)
+
+
+def _bedroom(b, room, ext_sides):
+    bw = float(b.rng.choice([0.9, 1.2, 1.4, 1.6, 1.8]))
+    bed, side = _on_some_wall(b, room, bw, _uniform(b, 1.9, 2.1), 0.0, _uniform(b, 0.45, 0.65),
+                              BED)
+    if bed is not None:
+        a = _along(room, side, bed)
+        head = _wall_rect(room, side, a, bw, 0.06)                # headboard
+        b.add(head[0], head[1], 0.0, head[2], head[3], _uniform(b, 0.8, 1.3), BED)
+        for off in (-0.5, bw + 0.05)[:int(b.rng.integers(0, 3))]:
+            stand = _against_wall(b, room, side, 0.45, 0.4, 0.0, 0.55, OTHER, along=a + off)
+            if stand is not None and b.rng.random() < 0.7:
+                _items_on(b, stand, 0.55, 1)                      # bedside lamp
+        if b.rng.random() < 0.6:
+            _wall_decor(b, room, side, _uniform(b, 0.5, 1.2), 1.3, 1.8, OTHER)   # picture
+    if b.rng.random() < 0.85:
+        _on_some_wall(b, room, _uniform(b, 0.9, 2.0), 0.6, 0.0, _uniform(b, 1.8, 2.3), OTHER)
+    if b.rng.random() < 0.5:                                      # dresser with a mirror
+        dresser, dside = _on_some_wall(b, room, _uniform(b, 0.8, 1.4), 0.45, 0.0, 0.85, OTHER)
+        if dresser is not None:
+            _items_on(b, dresser, 0.85, 2)
+            if b.rng.random() < 0.3:
+                tv = _wall_rect(room, dside, _along(room, dside, dresser) + 0.1, 0.7, 0.08)
+                b.add(tv[0], tv[1], 0.9, tv[2], tv[3], 1.35, TV)
+            else:
+                _wall_decor(b, room, dside, 0.6, 1.1, 1.8, OTHER)
+    if b.rng.random() < 0.45:
+        _desk(b, room, 0.3)
+    if b.rng.random() < 0.3:
+        _on_some_wall(b, room, 0.8, 0.8, 0.0, 0.85, SOFA)        # armchair
+    _shelves(b, room, int(b.rng.random() < 0.4))
     if b.rng.random() < 0.6:
-        _wall_decor(b, room, ["S", "N", "W", "E"], 0.8, 0.0, DOOR_H, DOOR)  # closet door
-    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.6), 0.9, 2.1, OTHER)  # window
+        _wall_decor(b, room, SIDES, _uniform(b, 0.7, 0.9), 0.0, DOOR_H, DOOR)  # closet door
+    _windows(b, room, ext_sides)
 
 
 def _living(b, room, ext_sides):
-    sides = ["S", "N"] if _side_length(room, "S") >= _side_length(room, "W") else ["W", "E"]
-    for side in b.rng.permutation(sides + [s for s in "SNWE" if s not in sides]):
-        sofa = _against_wall(b, room, side, 2.0, 0.9, 0.0, 0.85, SOFA)
-        if sofa is None:
-            continue
-        a = (sofa[0] - room.rect[0] if side in "SN" else sofa[1] - room.rect[1]) + 0.3
+    long_sides = ["S", "N"] if _side_length(room, "S") >= _side_length(room, "W") else ["W", "E"]
+    sofa, side = _on_some_wall(b, room, _uniform(b, 1.6, 2.6), 0.9, 0.0, _uniform(b, 0.75, 0.95),
+                               SOFA, sides=long_sides)
+    if sofa is None:
+        sofa, side = _on_some_wall(b, room, 1.6, 0.9, 0.0, 0.85, SOFA)
+    if sofa is not None:
         opp = OPPOSITE[side]
+        a = _along(room, side, sofa) + 0.3
         stand = (_against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER, along=a)
                  or _against_wall(b, room, opp, 1.4, 0.45, 0.0, 0.5, OTHER))
         if stand is not None:
-            tv = _wall_rect(room, opp, (stand[0] - room.rect[0] if opp in "SN"
-                                        else stand[1] - room.rect[1]) + 0.1, 1.2, 0.08)
-            b.add(tv[0], tv[1], 0.6, tv[2], tv[3], 1.3, TV)
-        cx, cy = (sofa[0] + sofa[2]) / 2, (sofa[1] + sofa[3]) / 2
-        nx, ny = {"S": (0, 1), "N": (0, -1), "W": (1, 0), "E": (-1, 0)}[side]
-        w, d = (1.1, 0.6) if side in "SN" else (0.6, 1.1)
-        _free_standing(b, room, w, d, 0.45, TABLE, center=(cx + nx * 1.05, cy + ny * 1.05))
-        break
-    for _ in range(2):
-        for side in b.rng.permutation(["S", "N", "W", "E"]):
-            if _against_wall(b, room, side, 1.0, 0.4, 0.0, 1.8, OTHER) is not None:
-                break                                          # bookshelf
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        if _against_wall(b, room, side, 0.4, 0.4, 0.0, 1.0, OTHER) is not None:
-            break                                              # plant
-    _wall_decor(b, room, ["S", "N", "W", "E"], 1.0, 1.2, 1.8, OTHER)      # picture
-    _wall_decor(b, room, ext_sides, b.rng.uniform(1.4, 2.2), 0.5, 2.2, OTHER)
+            tw = _uniform(b, 0.9, 1.5)
+            tv = _wall_rect(room, opp, _along(room, opp, stand) + (1.4 - tw) / 2, tw, 0.08)
+            b.add(tv[0], tv[1], 0.6, tv[2], tv[3], 0.6 + tw * 0.58, TV)
+        coffee = _facing(b, room, side, sofa, 1.05, _uniform(b, 0.8, 1.3), 0.6, 0.45, TABLE)
+        if coffee is not None:
+            _items_on(b, coffee, 0.45, 2)
+    for _ in range(int(b.rng.integers(0, 3))):
+        _on_some_wall(b, room, 0.85, 0.85, 0.0, 0.9, SOFA)       # armchairs
+    _shelves(b, room, int(b.rng.integers(1, 3)))
+    side_table, _ = _on_some_wall(b, room, 0.5, 0.5, 0.0, 0.6, TABLE)
+    if side_table is not None:
+        _items_on(b, side_table, 0.6, 1)
+    if b.rng.random() < 0.5:                                      # dining corner
+        table = _free_standing(b, room, _uniform(b, 1.2, 1.8), _uniform(b, 0.8, 1.0), 0.75, TABLE)
+        if table is not None:
+            _chairs(b, room, table, int(b.rng.integers(2, 7)))
+    if b.rng.random() < 0.5:
+        sideboard, _ = _on_some_wall(b, room, _uniform(b, 1.2, 2.0), 0.45, 0.0, 0.9, OTHER)
+        if sideboard is not None:
+            _items_on(b, sideboard, 0.9, 3)
+    _wall_decor(b, room, SIDES, _uniform(b, 0.8, 1.6), 1.2, 1.9, OTHER)       # picture
+    _windows(b, room, ext_sides)
 
 
 def _kitchen(b, room, ext_sides):
     fridge = None
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        length = min(_side_length(room, side) - 1.0, b.rng.uniform(1.8, 2.8))
-        counter = _against_wall(b, room, side, length, 0.6, 0.0, 0.9, OTHER)
-        if counter is None:
-            continue
-        a = (counter[0] - room.rect[0] if side in "SN" else counter[1] - room.rect[1])
-        upper = _wall_rect(room, side, a, length, 0.35)
-        b.add(upper[0], upper[1], 1.5, upper[2], upper[3], 2.2, OTHER)
-        for along in (a + length + 0.05, a - 0.75):     # refrigerator beside the counter
-            if 0 <= along <= _side_length(room, side) - 0.7:
-                fridge = fridge or _against_wall(b, room, side, 0.7, 0.7, 0.0, 1.8, FRIDGE,
-                                                 along=along)
-        break
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        fridge = fridge or _against_wall(b, room, side, 0.7, 0.7, 0.0, 1.8, FRIDGE)
-    table = _free_standing(b, room, 1.3, 0.8, 0.75, TABLE)
+    counter, side = _on_some_wall(b, room, min(_side_length(room, "S") - 1.0,
+                                               _uniform(b, 1.8, 3.0)), 0.6, 0.0, 0.9, OTHER)
+    if counter is not None:
+        a = _along(room, side, counter)
+        length = counter[2] - counter[0] if side in "SN" else counter[3] - counter[1]
+        if b.rng.random() < 0.8:                                  # upper cabinets
+            upper = _wall_rect(room, side, a, length, 0.35)
+            b.add(upper[0], upper[1], 1.5, upper[2], upper[3], _uniform(b, 2.1, 2.3), OTHER)
+        else:                                                     # a hood over the stove
+            hood = _wall_rect(room, side, a + length / 2 - 0.3, 0.6, 0.5)
+            b.add(hood[0], hood[1], 1.6, hood[2], hood[3], 2.2, OTHER)
+        _items_on(b, counter, 0.9, 4)
+        for along in (a + length + 0.05, a - 0.75)[::int(b.rng.choice([1, -1]))]:
+            if 0 <= along <= _side_length(room, side) - 0.7:     # refrigerator beside it
+                fridge = fridge or _against_wall(b, room, side, 0.7, 0.7, 0.0,
+                                                 _uniform(b, 1.7, 2.0), FRIDGE, along=along)
+    if fridge is None:
+        fridge, _ = _on_some_wall(b, room, 0.7, 0.7, 0.0, 1.8, FRIDGE)
+    if b.rng.random() < 0.5:                                      # second counter run
+        extra, _ = _on_some_wall(b, room, _uniform(b, 1.0, 1.8), 0.6, 0.0, 0.9, OTHER)
+        if extra is not None:
+            _items_on(b, extra, 0.9, 2)
+    table = _free_standing(b, room, _uniform(b, 0.9, 1.5), _uniform(b, 0.7, 0.9), 0.75, TABLE)
     if table is not None:
-        cx, cy = (table[0] + table[2]) / 2, (table[1] + table[3]) / 2
-        for dx, dy in ((-0.35, -0.7), (0.35, -0.7), (-0.35, 0.7), (0.35, 0.7)):
-            _free_standing(b, room, 0.42, 0.42, 0.9, OTHER, center=(cx + dx, cy + dy))  # chairs
-    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.4), 1.0, 2.1, OTHER)
+        _chairs(b, room, table, int(b.rng.integers(1, 5)))
+        _items_on(b, table, 0.75, 2)
+    _shelves(b, room, int(b.rng.random() < 0.4), depth=0.3)
+    _windows(b, room, ext_sides)
 
 
 def _bathroom(b, room, ext_sides):
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        if _against_wall(b, room, side, 1.6, 0.7, 0.0, 0.55, OTHER) is not None:
-            break                                              # bathtub
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        if _against_wall(b, room, side, 0.6, 0.45, 0.0, 0.85, OTHER) is not None:
-            _wall_decor(b, room, side, 0.5, 1.2, 1.8, OTHER)   # mirror
-            break
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        if _against_wall(b, room, side, 0.4, 0.6, 0.0, 0.4, OTHER) is not None:
-            break                                              # toilet
+    if b.rng.random() < 0.6:
+        _on_some_wall(b, room, _uniform(b, 1.5, 1.8), 0.7, 0.0, 0.55, OTHER)   # bathtub
+    else:
+        _on_some_wall(b, room, 0.9, 0.9, 0.0, 2.0, OTHER)                       # shower
+    sink, side = _on_some_wall(b, room, _uniform(b, 0.5, 1.0), 0.45, 0.0, 0.85, OTHER)
+    if sink is not None:
+        _wall_decor(b, room, side, _uniform(b, 0.4, 0.9), 1.1, 1.8, OTHER)     # mirror
+    _on_some_wall(b, room, 0.4, 0.6, 0.0, 0.4, OTHER)                           # toilet
+    if b.rng.random() < 0.5:
+        _on_some_wall(b, room, 0.6, 0.6, 0.0, 0.85, OTHER)                      # washer
+    if b.rng.random() < 0.5:
+        _on_some_wall(b, room, 0.5, 0.08, 0.3, 1.2, OTHER)                      # towel rail
+    _windows(b, room, ext_sides)
 
 
 def _study(b, room, ext_sides):
-    for side in b.rng.permutation(["S", "N", "W", "E"]):
-        desk = _against_wall(b, room, side, 1.4, 0.7, 0.0, 0.75, TABLE)
-        if desk is not None:
-            cx, cy = (desk[0] + desk[2]) / 2, (desk[1] + desk[3]) / 2
-            nx, ny = {"S": (0, 1), "N": (0, -1), "W": (1, 0), "E": (-1, 0)}[side]
-            _free_standing(b, room, 0.45, 0.45, 0.9, OTHER, center=(cx + nx * 0.7, cy + ny * 0.7))
-            break
-    for _ in range(2):
-        for side in b.rng.permutation(["S", "N", "W", "E"]):
-            if _against_wall(b, room, side, 0.9, 0.35, 0.0, 2.0, OTHER) is not None:
-                break                                          # bookshelf
-    _wall_decor(b, room, ext_sides, b.rng.uniform(1.0, 1.4), 0.9, 2.1, OTHER)
+    _desk(b, room, 0.8)
+    _shelves(b, room, int(b.rng.integers(1, 4)))
+    if b.rng.random() < 0.4:
+        _on_some_wall(b, room, _uniform(b, 1.4, 2.0), 0.85, 0.0, 0.85, SOFA)  # sofa bed
+    if b.rng.random() < 0.5:
+        _on_some_wall(b, room, 0.45, 0.6, 0.0, _uniform(b, 0.7, 1.3), OTHER)  # filing cabinet
+    _windows(b, room, ext_sides)
+
+
+def _dining(b, room, ext_sides):
+    table = _free_standing(b, room, _uniform(b, 1.4, 2.2), _uniform(b, 0.8, 1.1), 0.75, TABLE)
+    if table is not None:
+        _chairs(b, room, table, int(b.rng.integers(4, 7)))
+        _items_on(b, table, 0.75, 3)
+    sideboard, _ = _on_some_wall(b, room, _uniform(b, 1.2, 2.0), 0.45, 0.0, 0.9, OTHER)
+    if sideboard is not None:
+        _items_on(b, sideboard, 0.9, 3)
+    _shelves(b, room, int(b.rng.integers(0, 2)), depth=0.45)      # glass cabinet
+    _windows(b, room, ext_sides)
 
 
 def _corridor(b, room):
     for _ in range(int(b.rng.integers(1, 3))):
-        _wall_decor(b, room, ["S", "N"], 0.7, 1.3, 1.8, OTHER)    # pictures
-    if b.rng.random() < 0.7:
-        _against_wall(b, room, b.rng.choice(["S", "N"]), 0.9, 0.35, 0.0, 1.0, OTHER)
+        _wall_decor(b, room, ["S", "N"], _uniform(b, 0.4, 0.9), 1.3, 1.8, OTHER)   # pictures
+    if b.rng.random() < 0.7:                                      # shoe cabinet
+        _against_wall(b, room, b.rng.choice(["S", "N"]), _uniform(b, 0.6, 1.2), 0.35, 0.0,
+                      _uniform(b, 0.8, 1.2), OTHER)
+    if b.rng.random() < 0.5:                                      # mirror
+        _wall_decor(b, room, ["S", "N"], 0.5, 0.6, 1.9, OTHER)
+    if b.rng.random() < 0.5:                                      # coat rack
+        _against_wall(b, room, b.rng.choice(["S", "N"]), 0.4, 0.3, 0.0, 1.8, OTHER)
 
 
 def _clutter(b, room, ext_sides):
-    """What every lived-in room has: a ceiling lamp, pictures, a window on each outside
-    wall, a floor lamp or plant, and a rug in living rooms and bedrooms."""
+    """What every lived-in room has: a ceiling lamp, pictures, a floor lamp or plant, and a
+    rug in living rooms and bedrooms."""
     x0, y0, x1, y1 = room.rect
     cx = b.rng.uniform(x0 + 0.4 * (x1 - x0), x0 + 0.6 * (x1 - x0))
     cy = b.rng.uniform(y0 + 0.4 * (y1 - y0), y0 + 0.6 * (y1 - y0))
-    r = 0.2 if room.kind != "corridor" else 0.15
-    b.add(cx - r, cy - r, CEILING_Z - 0.15, cx + r, cy + r, CEILING_Z, OTHER)   # ceiling lamp
-    for _ in range(int(b.rng.integers(1, 4))):                                   # pictures
-        w, z0 = b.rng.uniform(0.4, 1.2), b.rng.uniform(1.1, 1.5)
-        _wall_decor(b, room, ["S", "N", "W", "E"], w, z0, z0 + b.rng.uniform(0.3, 0.8), OTHER)
-    for side in ext_sides[1:]:                                                  # more windows
-        _wall_decor(b, room, [side], b.rng.uniform(0.8, 1.6), 0.9, 2.1, OTHER)
+    r = _uniform(b, 0.12, 0.35) if room.kind != "corridor" else 0.15
+    drop = _uniform(b, 0.1, 0.6) if room.kind != "corridor" else 0.15   # pendant or flush
+    b.add(cx - r, cy - r, CEILING_Z - drop, cx + r, cy + r, CEILING_Z, OTHER)  # ceiling lamp
+    for _ in range(int(b.rng.integers(1, 5))):                                   # pictures
+        w, z0 = b.rng.uniform(0.3, 1.2), b.rng.uniform(1.1, 1.5)
+        _wall_decor(b, room, SIDES, w, z0, z0 + b.rng.uniform(0.3, 0.8), OTHER)
+    if b.rng.random() < 0.4:                                                    # wall lamp
+        z0 = _uniform(b, 1.6, 1.9)
+        _wall_decor(b, room, SIDES, 0.2, z0, z0 + 0.25, OTHER, depth=0.12)
     if room.kind != "corridor":
-        for side in b.rng.permutation(["S", "N", "W", "E"]):
-            if _against_wall(b, room, side, 0.35, 0.35, 0.0, float(b.rng.uniform(0.8, 1.6)),
-                             OTHER) is not None:
-                break                                                            # lamp / plant
-    if room.kind in ("living", "bedroom") and x1 - x0 > 2.6 and y1 - y0 > 2.6:
+        if b.rng.random() < 0.5:                                                # wall shelf
+            shelf, _ = _on_some_wall(b, room, _uniform(b, 0.6, 1.2), 0.25, 1.3, 1.35, OTHER,
+                                     tall_only=True)
+            if shelf is not None:
+                _items_on(b, shelf, 1.35, 3)
+        for _ in range(int(b.rng.integers(1, 3))):                               # lamp / plant
+            size = _uniform(b, 0.3, 0.5)
+            _on_some_wall(b, room, size, size, 0.0, _uniform(b, 0.6, 1.7), OTHER)
+        for _ in range(int(b.rng.integers(0, 3))):                               # boxes, baskets
+            _on_some_wall(b, room, _uniform(b, 0.3, 0.6), _uniform(b, 0.3, 0.5), 0.0,
+                          _uniform(b, 0.2, 0.5), OTHER)
+    if room.kind in ("living", "bedroom", "study", "dining") and x1 - x0 > 2.6 and y1 - y0 > 2.6:
         w = min(b.rng.uniform(1.2, 2.2), x1 - x0 - 0.65)                        # rug (flat)
         d = min(b.rng.uniform(1.0, 1.8), y1 - y0 - 0.65)
         rx, ry = b.rng.uniform(x0 + 0.3, x1 - 0.3 - w), b.rng.uniform(y0 + 0.3, y1 - 0.3 - d)
@@ -272,13 +420,14 @@ def _clutter(b, room, ext_sides):
 
 
 FURNISH = {"bedroom": _bedroom, "living": _living, "kitchen": _kitchen, "bathroom": _bathroom,
-           "study": _study}
+           "study": _study, "dining": _dining}
 
 
 def _split_strip(rng, length, kinds):
     """Widths (m) of rooms along a strip of ``length`` m, one per kind, randomised around
     each kind's preferred size and scaled to fill the strip exactly."""
-    pref = {"living": 5.5, "kitchen": 3.6, "bedroom": 3.4, "bathroom": 2.4, "study": 3.0}
+    pref = {"living": 5.5, "kitchen": 3.6, "bedroom": 3.4, "bathroom": 2.4, "study": 3.0,
+            "dining": 3.6}
     w = np.array([pref[k] * rng.uniform(0.85, 1.15) for k in kinds])
     w *= length / w.sum()
     return np.round(w, 2)
@@ -289,7 +438,7 @@ def _plan_rooms(rng, length):
     the kitchen on one side, a bathroom and bedrooms (and a study in big flats) on both."""
     n_a = max(2, int(round(length / 4.4)))
     n_b = max(2, int(round(length / 3.4)))
-    extra = ["bedroom", "bedroom", "study", "bedroom", "bathroom", "bedroom"]
+    extra = ["bedroom", "dining", "study", "bedroom", "bathroom", "bedroom"]
     side_a = ["living", "kitchen"] + [extra[i % len(extra)] for i in range(n_a - 2)]
     side_b = ["bathroom"] + ["bedroom"] * (n_b - 1)
     rng.shuffle(side_a)
@@ -331,7 +480,8 @@ def build_apartment(nx, ny, seed, cell_m=2.0):
             room = Room(kind, (x, ys[0], x_end, ys[1]))
             if i < len(kinds) - 1:
                 b.add(x_end, ys[0], 0.0, x_end + INT_WALL, ys[1], CEILING_Z, WALL)
-            opening = 1.5 if kind == "living" else DOOR_W
+            opening = round(float(rng.uniform(*((1.2, 1.8) if kind == "living" else
+                                                  (DOOR_W - 0.1, DOOR_W + 0.1)))), 2)
             gx = x + 0.3 + rng.uniform(0, max(x_end - x - opening - 0.6, 0))
             gaps[strip].append((gx, gx + opening, kind != "living"))
             face = ys[1] if strip == "S" else ys[0]

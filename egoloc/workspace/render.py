@@ -86,6 +86,16 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
     c, s = np.cos(theta), np.sin(theta)
     vis = _view_boxes(boxes, x, y, c, s, (width / 2) / focal)
     n = vis.shape[0]
+    # nearest first: a column stops testing boxes once the next one's nearest point lies
+    # beyond the occluder it already met (a ray enters a box no nearer than that point)
+    near = np.empty(n)
+    for j in range(n):
+        ex = max(boxes[vis[j], 0] - x, 0.0, x - boxes[vis[j], 3])
+        ey = max(boxes[vis[j], 1] - y, 0.0, y - boxes[vis[j], 4])
+        near[j] = np.sqrt(ex * ex + ey * ey)
+    order = np.argsort(near)
+    vis = vis[order]
+    near = near[order]
     bx0 = np.empty(n)
     by0 = np.empty(n)
     bx1 = np.empty(n)
@@ -106,6 +116,9 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
     hit = np.empty(height, np.int32)
     inv_slope = np.empty(height)
     centre = height / 2 - 0.5          # row whose centre would look straight ahead
+    inv_row = np.empty(height)         # 1 / (centre - v): never 0, centre is a half row
+    for v in range(height):
+        inv_row[v] = 1.0 / (centre - v)
     for u in range(width):
         lat = width / 2 - (u + 0.5)
         dx = focal * c - lat * s
@@ -118,6 +131,8 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
         m = 0
         nearest_occ = np.inf
         for j in range(n):
+            if near[j] > nearest_occ:
+                break
             if dx != 0.0:
                 ta = bx0[j] * ix
                 tb = bx1[j] * ix
@@ -162,25 +177,27 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
             zbuf[v] = np.inf
             colour[v] = 255
             hit[v] = -1
-            inv_slope[v] = h / (centre - v)
+            inv_slope[v] = h * inv_row[v]
         for k in range(m):
             a, b_out, lo_z, hi_z = t_in[k], t_out[k], zlo[k], zhi[k]
             s_max = (hi_z / a if a > 0 else 1e9) if hi_z > 0 else hi_z / b_out
             s_min = (lo_z / a if a > 0 else -1e9) if lo_z < 0 else lo_z / b_out
             v0 = max(0, int(np.floor(centre - min(s_max, 1e9) * h)) - 1)
             v1 = min(height - 1, int(np.ceil(centre - max(s_min, -1e9) * h)) + 1)
-            for v in range(v0, v1 + 1):
-                if v < centre:
-                    tz0 = lo_z * inv_slope[v]
-                    tz1 = hi_z * inv_slope[v]
-                else:
-                    tz0 = hi_z * inv_slope[v]
-                    tz1 = lo_z * inv_slope[v]
-                enter = max(a, tz0)
-                if enter <= min(b_out, tz1) and enter < zbuf[v]:
+            lab, box = lab_of[k], id_of[k]
+            mid = min(max(int(centre) + 1, v0), v1 + 1)   # rows < mid look up
+            for v in range(v0, mid):
+                enter = max(a, lo_z * inv_slope[v])
+                if enter <= min(b_out, hi_z * inv_slope[v]) and enter < zbuf[v]:
                     zbuf[v] = enter
-                    colour[v] = lab_of[k]
-                    hit[v] = id_of[k]
+                    colour[v] = lab
+                    hit[v] = box
+            for v in range(mid, v1 + 1):
+                enter = max(a, hi_z * inv_slope[v])
+                if enter <= min(b_out, lo_z * inv_slope[v]) and enter < zbuf[v]:
+                    zbuf[v] = enter
+                    colour[v] = lab
+                    hit[v] = box
         for v in range(height):
             labels[v, u] = colour[v]
             ids[v, u] = hit[v]

@@ -12,7 +12,8 @@ RASTER_M = 0.05   # m, resolution of the free-space raster
 # Bump when the apartments, the renderer, the noise model or the free space change what a pose
 # looks like or where the robot can be: datasets carry it in their file name, so stale ones are
 # never reused. 3: free space is the raster the filter uses (was: exact disc test).
-SIM_VERSION = 3
+# 4: richer apartments (furnished by rules, no copy-pasted rooms) and structured noise.
+SIM_VERSION = 4
 
 
 class Workspace:
