@@ -12,7 +12,7 @@ import math
 import sys
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
-from egoloc.dataset import CLASSES, DatasetConfig
+from egoloc.dataset import TRAIN_VIEWS_PER_CLASS, CLASSES, DatasetConfig
 from egoloc.episode import MODES
 from egoloc.experiments.longterm import LongtermConfig
 from egoloc.experiments.policy_study import StudyConfig
@@ -79,7 +79,7 @@ def _noise_level(text):
 def _field(parser, flag, cls, name, **kw):
     """An option for field ``name`` of config dataclass ``cls``, with its default."""
     default = getattr(cls, name)
-    if isinstance(default, int) and not isinstance(default, bool) and "choices" not in kw:
+    if name in KIND and "choices" not in kw:
         kw.setdefault("type", _bounded(KIND[name]))
     parser.add_argument(flag, dest=name, default=default, **kw)
 
@@ -160,7 +160,8 @@ def build_parser():
     p = _Parser(prog="egoloc", description=__doc__)
     p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = p.add_subparsers(dest="command", required=True)
-    views = "training views", "test views"
+    views = (f"training views (default: {TRAIN_VIEWS_PER_CLASS} per place class of the preset)",
+             "test views")
 
     ws = sub.add_parser("workspace", help="inspect workspaces")
     ws_sub = ws.add_subparsers(dest="what", required=True)

@@ -20,17 +20,35 @@ SPLITS = ("train", "test")
 CLASSES = ("grid", "kmeans")   # place partitions: GridPlaces, KMeansPlaces
 
 
+# Training views per place class of a preset's 2 m x 30 deg grid: chosen from the validation
+# learning curves of egoloc.experiments.learning_curve (docs/learning_curve.md).
+TRAIN_VIEWS_PER_CLASS = 150
+
+
+def default_n_train(workspace):
+    """The default number of training views of a preset: TRAIN_VIEWS_PER_CLASS x its grid
+    class count (cells x 12 heading bins)."""
+    from egoloc.workspace.presets import PRESETS
+    if workspace not in PRESETS:
+        raise ValueError(f"unknown workspace {workspace!r}; presets are {', '.join(PRESETS)}")
+    nx, ny, _ = PRESETS[workspace]
+    return TRAIN_VIEWS_PER_CLASS * nx * ny * 12
+
+
 @dataclass(frozen=True)
 class DatasetConfig:
-    """What a dataset is made of; every field goes into the file name's hash and header."""
+    """What a dataset is made of; every field goes into the file name's hash and header.
+    ``n_train`` None: the preset's default (``default_n_train``)."""
     workspace: str = "ws801"
-    n_train: int = 20_000
+    n_train: int | None = None
     n_test: int = 2_000
     seed: int = 0
     classes: str = "grid"        # grid | kmeans
     noise_level: float = 1.0     # segmentation noise (1 = calibrated PSPNet-like)
 
     def __post_init__(self):
+        if self.n_train is None:
+            object.__setattr__(self, "n_train", default_n_train(self.workspace))
         if self.classes not in CLASSES:
             raise ValueError(f"classes must be 'grid' or 'kmeans', got {self.classes!r}")
         if self.n_train < 1 or self.n_test < 1:

@@ -59,3 +59,12 @@ def test_grid_class_ids_follow_the_convention(presets):
     # every cell of this 7 x 4 apartment is a place, so cell index = cy * 7 + cx
     expected = (cy * 7 + cx) * 12 + np.floor(np.degrees(poses[:, 2]) / 30.0).astype(int)
     np.testing.assert_array_equal(places.classify(poses), expected)
+
+
+def test_default_training_size_is_per_place_class():
+    per = dataset.TRAIN_VIEWS_PER_CLASS
+    assert dataset.DatasetConfig("ws806").n_train == per * 336
+    assert dataset.DatasetConfig("ws802").n_train == per * 720
+    assert dataset.DatasetConfig("ws802", n_train=50).n_train == 50
+    with pytest.raises(ValueError, match="ws800, ws801"):
+        dataset.DatasetConfig("ws999")

@@ -20,7 +20,7 @@ from egoloc.experiments.train import TrainConfig
 @dataclass(frozen=True)
 class CurveConfig:
     workspaces: tuple = ("ws806", "ws801")
-    sizes: tuple = (10_000, 20_000, 40_000, 80_000, 160_000)
+    sizes: tuple = (10_000, 20_000, 40_000, 80_000)
     widths: tuple = (64, 256)       # GCN hidden widths; the histogram has none
     n_val: int = 4_000
     seed: int = 0

@@ -42,7 +42,7 @@ class Table1Config:
     workspaces: tuple = WORKSPACES
     classifiers: tuple = CLASSIFIERS
     modes: tuple = MODES
-    n_train_views: int = 20_000
+    n_train_views: int | None = None   # None: each preset's default (dataset.default_n_train)
     n_test_views: int = 2_000
     n_train_episodes: int = 10_000
     n_test_episodes: int = 1_000
@@ -54,7 +54,7 @@ class Table1Config:
     def __post_init__(self):
         for name in ("n_train_views", "n_test_views", "n_test_episodes", "n_particles",
                      "n_cycles", "workers"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if len(set(self.workspaces)) != len(self.workspaces):
             raise ValueError(f"workspaces must not repeat, got {', '.join(self.workspaces)}")

@@ -16,15 +16,17 @@ class TrainConfig:
     workspace: str = "ws801"
     classifier: str = "gcn"
     classes: str = "grid"
-    n_train: int = dataset.DatasetConfig.n_train
+    n_train: int | None = None            # None: the preset's default (dataset.default_n_train)
     n_test: int = dataset.DatasetConfig.n_test
     seed: int = 0
     epochs: int = 5
     batch_size: int = 32
     lr: float = 0.001
-    hidden: int = 64
+    hidden: int = 256                     # chosen from the validation learning curves
 
     def __post_init__(self):
+        if self.n_train is None:
+            object.__setattr__(self, "n_train", dataset.default_n_train(self.workspace))
         if self.epochs < 1:
             raise ValueError(f"epochs must be >= 1, got {self.epochs}")
         if self.classifier not in classifiers.NAMES:
