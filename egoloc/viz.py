@@ -108,6 +108,30 @@ def views_figure(images, titles, path, title=""):
     save(fig, path)
 
 
+def gallery_figure(rows, path, title=""):
+    """A grid of views, one row per pose: ``rows`` of (row title, [(image, column title)]);
+    label images are colour-coded, and a perceived one gets its ego-map drawn on it."""
+    from egoloc.scene_graph import parse
+    n_cols = max(len(r[1]) for r in rows)
+    fig, axes = plt.subplots(len(rows), n_cols, figsize=(2.6 * n_cols, 2.6 * len(rows) + 0.6),
+                             squeeze=False)
+    present = set()
+    for (row_title, cells), row_axes in zip(rows, axes):
+        for j, (ax, (img, col_title)) in enumerate(zip(row_axes, cells)):
+            ax.imshow(colorize(img) if img.ndim == 2 else img, interpolation="nearest")
+            if img.ndim == 2:
+                present |= set(np.unique(img).tolist())
+                if col_title.startswith("perceived"):
+                    emap = parse(img)
+                    draw_graph(ax, emap)
+                    col_title += f": {emap.n_nodes} nodes"
+            ax.set_title(f"{row_title}\n{col_title}" if j == 0 else col_title, fontsize=7)
+            ax.set_axis_off()
+    fig.suptitle(title, fontsize=9)
+    label_legend(fig, sorted(present), loc="lower center", ncol=10, fontsize=7)
+    save(fig, path)
+
+
 def draw_graph(ax, emap):
     """Overlay an EgoMap on its view: nodes at bounding-box centres, edges as lines."""
     if emap.n_nodes == 0:

@@ -200,6 +200,7 @@ def components(cfg):
     out["histogram_ms_per_view"] = 1e3 * _per_call(hist.scores, maps)
 
     out["noise_quality"] = noise_quality(seed=cfg.seed)
+    out["node_counts"] = node_counts(seed=cfg.seed)
     out["rrpf"] = lab_rrpf.benchmark_update(seed=cfg.seed, ws_name=cfg.workspace)
     out["planner"] = lab_planner.benchmark_queries(cfg.planner_sizes, seed=cfg.seed)
     sk = lab_planner.sklearn_brute_us(cfg.planner_sizes, seed=cfg.seed)
@@ -232,6 +233,56 @@ def world_speeds(cfg, rounds=3):
     return {key: {"render_views_per_s": 1.0 / best[key][0], "parses_per_s": 1.0 / best[key][1],
                   "nodes_per_map": float(np.mean([parse(v).n_nodes for v in work[key][2]])),
                   "boxes": len(work[key][0].boxes)} for key in worlds}
+
+
+def node_counts(n_views=500, seed=0):
+    """Nodes per ego-map on every preset, simulator 3's apartments and the current ones,
+    clean and perceived (default noise): {preset: {world: {view: counts (n_views,)}}}."""
+    from egoloc import workspace
+    from egoloc.scene_graph import parse
+    from egoloc.workspace import SegmentationNoise
+    from egoloc.workspace.world import Workspace
+    out = {}
+    for name in workspace.PRESETS:
+        worlds = {"sim3": Workspace(workspace.reference_boxes(3, name), name),
+                  "current": workspace.load(name)}
+        out[name] = {}
+        for key, ws in worlds.items():
+            views, ids = ws.render_many(ws.sample_free_poses(n_views, np.random.default_rng(seed)),
+                                        True)
+            noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
+            out[name][key] = {
+                "clean": [parse(v).n_nodes for v in views],
+                "perceived": [parse(noise(v, rng, i)).n_nodes for v, i in zip(views, ids)]}
+    return out
+
+
+def nodes_markdown(counts):
+    lines = ["| preset | world | clean: mean (10th / 50th / 90th percentile) | perceived |",
+             "|---|---|---|---|"]
+    stat = lambda c: (f"{np.mean(c):.1f} ({np.percentile(c, 10):.0f} / "
+                      f"{np.percentile(c, 50):.0f} / {np.percentile(c, 90):.0f})")
+    for name, worlds in counts.items():
+        for key, c in worlds.items():
+            lines.append(f"| {name} | {key} | {stat(c['clean'])} | {stat(c['perceived'])} |")
+    return "\n".join(lines)
+
+
+def plot_node_counts(counts, path):
+    """Histograms of nodes per map over all presets: simulator 3 against the current world."""
+    from egoloc import viz
+    fig, axes = viz.plt.subplots(1, 2, figsize=(8, 3), sharey=True)
+    bins = np.arange(0, 31) - 0.5
+    for ax, view in zip(axes, ("clean", "perceived")):
+        for key, colour in (("sim3", "tab:gray"), ("current", "tab:blue")):
+            c = np.concatenate([w[key][view] for w in counts.values()])
+            ax.hist(c, bins, alpha=0.55, color=colour, density=True,
+                    label=f"{key} (mean {c.mean():.1f})")
+        ax.set_title(f"{view} views, all presets")
+        ax.set_xlabel("nodes per ego-map")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("fraction of views")
+    viz.save(fig, path)
 
 
 def noise_quality(n_views=600, seed=0):
@@ -291,6 +342,8 @@ def summary_markdown(c):
               "parses/s (perceived) | nodes per map (perceived) |", "|---|---|---|---|---|"]
     lines += [f"| {key} | {v['boxes']} | {v['render_views_per_s']:.0f} | "
               f"{v['parses_per_s']:.0f} | {v['nodes_per_map']:.1f} |" for key, v in w.items()]
+    lines += ["", "Nodes per ego-map, 500 random views per preset (`nodes.png`):", "",
+              nodes_markdown(c["node_counts"]), "", "![nodes per map](nodes.png)"]
     lines += ["", "Default segmentation noise, 600 random views per preset (IoU per label):", "",
               "| preset | pixel accuracy | mIoU | " + " | ".join(LABELS) + " |",
               "|---|---|---|" + "---|" * len(LABELS)]
@@ -326,6 +379,7 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     comp["wall_seconds"] = time.perf_counter() - t0
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "summary.json"), {"cycles": cycles, "components": comp})
+    plot_node_counts(comp["node_counts"], os.path.join(out, "nodes.png"))
     md = ("# egoloc benchmarks\n\nOne process, warm kernels, this machine "
           f"({os.cpu_count()} cores). Wall time {comp['wall_seconds'] / 60:.1f} min.\n\n"
           f"## Per-cycle time over {cfg.n_episodes} planner-training episodes on "

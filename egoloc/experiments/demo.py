@@ -43,7 +43,7 @@ def main(output="runs/demo", seed=0):
     from egoloc import viz, workspace
     from egoloc.workspace import SegmentationNoise
     os.makedirs(output, exist_ok=True)
-    lines = []
+    lines, gallery = [], []
     for name in workspace.PRESETS:
         ws = workspace.load(name)
         poses = ws.sample_free_poses(3, np.random.default_rng(seed))
@@ -51,9 +51,17 @@ def main(output="runs/demo", seed=0):
         noise, rng = SegmentationNoise(), np.random.default_rng(seed)
         for i, p in enumerate(poses):
             clean, ids = ws.render_with_ids(*p)
-            viz.views_figure([ws.render_rgb(*p), clean, noise(clean, rng, ids)],
+            perceived = noise(clean, rng, ids)
+            where = f"{name} pose ({p[0]:.2f}, {p[1]:.2f}, {np.degrees(p[2]):.0f} deg)"
+            viz.views_figure([ws.render_rgb(*p), clean, perceived],
                              ["rgb (for people)", "clean labels", "perceived (default noise)"],
-                             os.path.join(output, f"{name}_view{i}.png"),
-                             title=f"{name} pose ({p[0]:.2f}, {p[1]:.2f}, {np.degrees(p[2]):.0f} deg)")
+                             os.path.join(output, f"{name}_view{i}.png"), title=where)
+            if i == 1:
+                gallery.append((where, [(ws.render_rgb(*p), "rgb (for people)"),
+                                        (clean, "clean labels"), (perceived, "perceived")]))
         lines.append(f"{name}: {len(ws.boxes)} boxes, map and {len(poses)} views in {output}/")
+    viz.gallery_figure(gallery, os.path.join(output, "gallery.png"),
+                       "Views of the presets: what the camera sees, its labels, and what the "
+                       "robot perceives (ego-map nodes and edges drawn)")
+    lines.append(f"one view of each preset: {output}/gallery.png")
     return "\n".join(lines)
