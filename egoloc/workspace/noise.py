@@ -46,7 +46,7 @@ CONFUSION = {
     _L["other"]: {_L["table"]: 2, _L["wall"]: 2, _L["door"]: 1, _L["sofa"]: 1},
 }
 STRUCTURE = (_L["wall"], _L["floor"], _L["ceiling"])   # never misread whole
-_IS_STRUCTURE = np.isin(np.arange(256), STRUCTURE)
+_IS_STRUCTURE = np.isin(np.arange(256), STRUCTURE).astype(np.uint8)   # a cv2.LUT table
 
 
 def _confusion_cdf():
@@ -175,9 +175,8 @@ class SegmentationNoise:
         weak = cv2.remap(labels, grid_u + structure_scale * fields[0],
                          grid_v + structure_scale * fields[1], cv2.INTER_NEAREST,
                          borderMode=cv2.BORDER_REFLECT)
-        both = _IS_STRUCTURE[out] & _IS_STRUCTURE[weak]
-        out[both] = weak[both]
-        return out
+        both = cv2.bitwise_and(cv2.LUT(out, _IS_STRUCTURE), cv2.LUT(weak, _IS_STRUCTURE))
+        return cv2.copyTo(weak, both, out)
 
     @staticmethod
     def _blobs(labels, rng, mean_count):
