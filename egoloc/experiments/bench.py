@@ -336,12 +336,13 @@ def summary_markdown(c):
               f"{lo['entries_per_query']:.0f} -> {hi['entries_per_query']:.0f}, bounded by "
               f"m x posting cap), sparse brute force x{grow('brute_us_per_query'):.0f}, "
               f"scikit-learn x{grow('sklearn_brute_us'):.0f}."]
-    w = c["worlds"]
     lines += ["", "Simulator 3's apartments against the current ones (same preset, same kernels, "
-              "timed interleaved):", "", "| world | boxes | renderer views/s (one thread) | "
-              "parses/s (perceived) | nodes per map (perceived) |", "|---|---|---|---|---|"]
-    lines += [f"| {key} | {v['boxes']} | {v['render_views_per_s']:.0f} | "
-              f"{v['parses_per_s']:.0f} | {v['nodes_per_map']:.1f} |" for key, v in w.items()]
+              "timed interleaved):", ""]
+    lines += md_table(("world", "boxes", "renderer views/s (one thread)", "parses/s (perceived)",
+                       "nodes per map (perceived)"),
+                      [(key, v["boxes"], f"{v['render_views_per_s']:.0f}",
+                        f"{v['parses_per_s']:.0f}", f"{v['nodes_per_map']:.1f}")
+                       for key, v in c["worlds"].items()])
     lines += ["", "Nodes per ego-map, 500 random views per preset (`nodes.png`):", "",
               nodes_markdown(c["node_counts"]), "", "![nodes per map](nodes.png)"]
     lines += ["", "Default segmentation noise, 600 random views per preset (IoU per label):", "",
@@ -363,13 +364,19 @@ def cycle_markdown(c, cfg):
             name += " (simulator)"
         lines.append(f"| {name} | {v['median_ms']:.3f} | {v['p99_ms']:.3f} | "
                      f"{v['last_over_first']:.2f} | {v['last_over_middle']:.2f} |")
-    fill = c["planner_fill"]
     lines += ["", "Planning against the index as it filled (the same query states; "
-              "`planner_fill`):", "", "| index after | triplets | posting entries per Q(s, a) "
-              "| us per all-actions query |", "|---|---|---|---|"]
-    lines += [f"| {name} | {f['items']} | {f['entries_per_query']:.1f} | "
-              f"{f['us_all_actions']:.1f} |" for name, f in fill.items()]
+              "`planner_fill`):", ""]
+    lines += md_table(("index after", "triplets", "posting entries per Q(s, a)",
+                       "us per all-actions query"),
+                      [(name, f["items"], f"{f['entries_per_query']:.1f}",
+                        f"{f['us_all_actions']:.1f}") for name, f in c["planner_fill"].items()])
     return "\n".join(lines)
+
+
+def md_table(headers, rows):
+    """Lines of a markdown table."""
+    return (["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)] +
+            ["| " + " | ".join(str(x) for x in row) + " |" for row in rows])
 
 
 def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
