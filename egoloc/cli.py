@@ -285,9 +285,11 @@ def main(argv=None):
 def _interrupted(e):
     """Whether `e` is a Ctrl-C. Inside a Numba kernel (e.g. while it boxes a returned array) the
     KeyboardInterrupt surfaces as a SystemError, possibly wrapped in another one: walk the chain."""
-    while e is not None:
+    seen = set()
+    while e is not None and id(e) not in seen:      # an explicit cause can close a cycle
         if isinstance(e, KeyboardInterrupt):
             return True
+        seen.add(id(e))
         e = e.__cause__ or e.__context__
     return False
 

@@ -38,7 +38,8 @@ def default_n_train(workspace):
 @dataclass(frozen=True)
 class DatasetConfig:
     """What a dataset is made of; every field goes into the file name's hash and header.
-    ``n_train`` None: the preset's default (``default_n_train``)."""
+    ``n_train`` None: the preset's default (``default_n_train``), resolved at construction,
+    so ``dataclasses.replace`` to another workspace needs ``n_train=None`` passed again."""
     workspace: str = "ws801"
     n_train: int | None = None
     n_test: int = 2_000

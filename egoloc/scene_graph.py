@@ -185,14 +185,18 @@ def _graph(region_label, area, bbox, min_area, H, W):
         row = 3 * (v0 + v1 + 1) // (2 * H)
         features[i] = (region_label[keep[i]] * (N_SIZES * N_LOCATIONS) + size * N_LOCATIONS
                        + row * 3 + col)
-    edges = np.empty((2, n * (n - 1)), np.int64)
     m = 0
-    for i in range(n):
-        a = bbox[keep[i]]
-        for j in range(n):
-            b = bbox[keep[j]]
-            if i != j and a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
-                edges[0, m], edges[1, m] = i, j
-                m += 1
-    return keep, features, edges[:, :m].copy()
+    for count in range(2):              # count the edges, then fill them (no n x n buffer)
+        if count:
+            edges = np.empty((2, m), np.int64)
+            m = 0
+        for i in range(n):
+            a = bbox[keep[i]]
+            for j in range(n):
+                b = bbox[keep[j]]
+                if i != j and a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    if count:
+                        edges[0, m], edges[1, m] = i, j
+                    m += 1
+    return keep, features, edges
 

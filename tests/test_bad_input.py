@@ -255,6 +255,14 @@ def test_ctrl_c_wrapped_by_numba_is_still_an_interrupt(monkeypatch, capsys):
     monkeypatch.setattr("egoloc.cli.cmd_demo", interrupted_twice)
     assert run_cli(capsys, ["demo"]) == (130, ["egoloc demo: interrupted; no half-written "
                                                 "file was kept"])
+    def cyclic(args):                      # an explicit cause closing a cycle
+        a, b = SystemError("a"), SystemError("b")
+        a.__cause__, b.__cause__ = b, a
+        raise a
+
+    monkeypatch.setattr("egoloc.cli.cmd_demo", cyclic)
+    with pytest.raises(SystemError, match="a"):
+        main(["demo"])
     monkeypatch.setattr("egoloc.cli.cmd_demo", other_system_error)
     with pytest.raises(SystemError, match="not an interrupt"):
         main(["demo"])

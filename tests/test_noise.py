@@ -127,6 +127,7 @@ def test_confusions_follow_the_table():
         weights[list(row)] = list(row.values())
         np.testing.assert_allclose(picks / 4000, weights / weights.sum(), atol=0.03)
         assert picks[true] == 0
+        assert confused(true, np.nextafter(1.0, 0.0)) != true     # the largest draw too
 
 
 @pytest.mark.parametrize("level", [-0.1, float("nan"), 4.5, float("inf")])

@@ -170,3 +170,10 @@ def test_doorways_connect_the_rooms(presets):
         for room in ws.rooms:                    # every room reaches the main region
             x0, y0, x1, y1 = (int(v / ws.raster_res) for v in room.rect)
             assert (lab[y0:y1, x0:x1] == sizes.argmax() + 1).any(), (name, room.kind)
+
+
+@pytest.mark.parametrize("width, height", [(256, 255), (0, 256), (256, 0)])
+def test_camera_refuses_odd_or_empty_images(width, height):
+    from egoloc.workspace import Camera
+    with pytest.raises(ValueError, match="even height"):
+        Camera(width, height)

@@ -55,8 +55,8 @@ def _confusion_cdf():
     for true, row in CONFUSION.items():
         for wrong, weight in row.items():
             table[true, wrong] = weight
-    table /= table.sum(axis=1, keepdims=True)
-    return np.cumsum(table, axis=1)
+    cdf = np.cumsum(table, axis=1)
+    return cdf / cdf[:, -1:]           # the last column exactly 1.0
 
 
 _CDF = _confusion_cdf()
@@ -64,7 +64,7 @@ _CDF = _confusion_cdf()
 
 def confused(label, u):
     """The wrong label that true ``label`` is read as, for a uniform draw ``u`` in [0, 1)."""
-    return int(min(np.searchsorted(_CDF[label], u, side="right"), len(LABELS) - 1))
+    return int(np.searchsorted(_CDF[label], u, side="right"))
 
 
 @functools.lru_cache(maxsize=4)

@@ -23,6 +23,12 @@ class Camera:
     hfov_deg: float = 90.0
     eye_z: float = 1.5
 
+    def __post_init__(self):
+        if self.width < 1 or self.height < 2 or self.height % 2:
+            raise ValueError(f"a camera needs width >= 1 and an even height >= 2 px (no image "
+                             f"row may look exactly at the horizon), got {self.width} x "
+                             f"{self.height}")
+
     @property
     def focal(self):
         """Focal length in pixels: (W/2) / tan(hfov/2)."""
