@@ -46,8 +46,9 @@ def fit(name, maps, y, n_classes, seed=0, progress=True, **gcn_params):
 
 def run_dir(workspace, classifier, classes="grid", root="runs/train"):
     """Folder of one trained classifier: ROOT/WS-CLF, with a -kmeans suffix for k-means places."""
+    from egoloc.workspace.frames import key
     suffix = "" if classes == "grid" else f"-{classes}"
-    return os.path.join(root, f"{workspace}-{classifier}{suffix}")
+    return os.path.join(root, f"{key(workspace)}-{classifier}{suffix}")
 
 
 def model_path(workspace, classifier, classes="grid", root="runs/train"):
@@ -58,7 +59,8 @@ def provenance(workspace, classes, dataset_checksum):
     """What a saved classifier must agree with to be used: its workspace, place partition,
     simulator version and the dataset it learnt from."""
     from egoloc.workspace.world import SIM_VERSION
-    return {"workspace": workspace, "classes": classes, "sim_version": SIM_VERSION,
+    from egoloc.workspace.frames import key
+    return {"workspace": key(workspace), "classes": classes, "sim_version": SIM_VERSION,
             "dataset_checksum": dataset_checksum}
 
 
@@ -80,7 +82,8 @@ def load(workspace, classifier, classes="grid", root="runs/train"):
     if not os.path.exists(path):
         raise FileNotFoundError(f"no trained {classifier} for {workspace} at {path}; run "
                                 f"`{rebuild}` first")
-    expect = {"workspace": workspace, "classes": classes, "sim_version": SIM_VERSION}
+    from egoloc.workspace.frames import key
+    expect = {"workspace": key(workspace), "classes": classes, "sim_version": SIM_VERSION}
     if classifier == "gcn":
         from egoloc.gcn import GCNClassifier
         return GCNClassifier.load(path, expect, rebuild)

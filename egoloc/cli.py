@@ -110,9 +110,18 @@ def cmd_demo(args):
 
 def cmd_dataset(args):
     from egoloc import dataset
+    if (args.workspace is None) == (args.frames is None):
+        raise ValueError("give a workspace name or --frames DIR (a recording), not both")
+    args.workspace = args.workspace or args.frames
     check_output_dir(args.root, "dataset folder")
     return dataset.main(_config(DatasetConfig, args, "workspace", "n_train", "n_test", "seed",
                                 "classes"), root=args.root)
+
+
+def cmd_export(args):
+    from egoloc.workspace import frames
+    return frames.main(args.workspace, args.out, args.lattice, args.bin, args.random,
+                       args.noise, args.labels, args.seed)
 
 
 def cmd_train(args):
@@ -181,13 +190,31 @@ def build_parser():
     r.set_defaults(func=cmd_render)
 
     ds = sub.add_parser("dataset", help="perceived ego-maps of random poses -> data/WS/")
-    ds.add_argument("workspace", metavar="name")
+    ds.add_argument("workspace", metavar="name", nargs="?",
+                    help="a preset, or a recording's folder")
+    ds.add_argument("--frames", metavar="DIR", help="a recording (docs/frames.md)")
     _field(ds, "--train", DatasetConfig, "n_train", help=views[0])
     _field(ds, "--test", DatasetConfig, "n_test", help=views[1])
     _field(ds, "--seed", DatasetConfig, "seed")
     _field(ds, "--classes", DatasetConfig, "classes", choices=CLASSES)
     ds.add_argument("--root", default=DATA, help="dataset folder")
     ds.set_defaults(func=cmd_dataset)
+
+    ex = sub.add_parser("export", help="write views of a workspace as a recording "
+                                       "(egoloc-frames, docs/frames.md)")
+    ex.add_argument("workspace", metavar="name")
+    ex.add_argument("--out", required=True, metavar="DIR", help="new folder")
+    how = ex.add_mutually_exclusive_group()
+    how.add_argument("--lattice", type=_finite, metavar="M",
+                     help="lattice step (m), with --bin: the default, 0.5 m x 30 deg")
+    how.add_argument("--random", type=_bounded("views"), metavar="N", help="N random poses")
+    ex.add_argument("--bin", type=_finite, default=30.0, metavar="DEG",
+                    help="lattice heading bin (deg)")
+    ex.add_argument("--noise", type=_noise_level, default=0.0,
+                    help="segmentation noise level of the frames (0 = clean, 1 = default)")
+    ex.add_argument("--labels", choices=("egoloc10", "ade20k150"), default="egoloc10")
+    ex.add_argument("--seed", type=_bounded("seed"), default=0)
+    ex.set_defaults(func=cmd_export)
 
     t = sub.add_parser("train", help="train a single-view place classifier -> runs/train/")
     t.add_argument("workspace", metavar="name")

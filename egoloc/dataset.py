@@ -27,10 +27,14 @@ TRAIN_VIEWS_PER_CLASS = 150
 
 def default_n_train(workspace):
     """The default number of training views of a preset: TRAIN_VIEWS_PER_CLASS x its grid
-    class count (cells x 12 heading bins)."""
+    class count (cells x 12 heading bins); of a recording: all its training frames."""
+    from egoloc.workspace import frames
     from egoloc.workspace.presets import PRESETS
+    if frames.is_recording(workspace):
+        return int((~frames.open_recording(workspace).split()).sum())
     if workspace not in PRESETS:
-        raise ValueError(f"unknown workspace {workspace!r}; presets are {', '.join(PRESETS)}")
+        raise ValueError(f"unknown workspace {workspace!r}; presets are {', '.join(PRESETS)}, "
+                         f"or give a recording's folder (docs/frames.md)")
     nx, ny, _ = PRESETS[workspace]
     return TRAIN_VIEWS_PER_CLASS * nx * ny * 12
 
@@ -39,7 +43,10 @@ def default_n_train(workspace):
 class DatasetConfig:
     """What a dataset is made of; every field goes into the file name's hash and header.
     ``n_train`` None: the preset's default (``default_n_train``), resolved at construction,
-    so ``dataclasses.replace`` to another workspace needs ``n_train=None`` passed again."""
+    so ``dataclasses.replace`` to another workspace needs ``n_train=None`` passed again.
+    A recording (``workspace`` is its folder) splits its frames by position
+    (``RecordedWorkspace.split``): n_train and n_test are capped at the frames of each split,
+    and noise_level is 0 (its frames already are what the robot perceives)."""
     workspace: str = "ws801"
     n_train: int | None = None
     n_test: int = 2_000
@@ -50,6 +57,12 @@ class DatasetConfig:
     def __post_init__(self):
         if self.n_train is None:
             object.__setattr__(self, "n_train", default_n_train(self.workspace))
+        from egoloc.workspace import frames
+        if frames.is_recording(self.workspace):
+            test = frames.open_recording(self.workspace).split()
+            object.__setattr__(self, "n_train", min(self.n_train, int((~test).sum())))
+            object.__setattr__(self, "n_test", min(self.n_test, int(test.sum())))
+            object.__setattr__(self, "noise_level", 0.0)
         if self.classes not in CLASSES:
             raise ValueError(f"classes must be 'grid' or 'kmeans', got {self.classes!r}")
         if self.n_train < 1 or self.n_test < 1:
@@ -60,9 +73,12 @@ class DatasetConfig:
 
     @property
     def filename(self):
-        from egoloc.workspace import SIM_VERSION
+        """Made of every field; a recording's adds the fingerprint of its files."""
+        from egoloc.workspace import SIM_VERSION, frames
+        source = (f"rec{frames.open_recording(self.workspace).fingerprint[:12]}"
+                  if frames.is_recording(self.workspace) else f"sim{SIM_VERSION}")
         return (f"{self.classes}-train{self.n_train}-test{self.n_test}-seed{self.seed}"
-                f"-noise{self.noise_level:g}-sim{SIM_VERSION}.npz")
+                f"-noise{self.noise_level:g}-{source}.npz")
 
 
 @dataclass
@@ -146,10 +162,12 @@ def perceive(ws, poses, noise, rng):
 
 
 def build(config, progress=True, chunk=500):
-    """Generate a dataset in memory."""
+    """Generate a dataset in memory (a recording's: ``build_recorded``)."""
     from egoloc import workspace
     from egoloc.workspace import SegmentationNoise
     ws = workspace.load(config.workspace)
+    if isinstance(ws, workspace.RecordedWorkspace):
+        return build_recorded(config, ws, progress)
     noise = SegmentationNoise(config.noise_level)
     splits = {}
     train_poses = None
@@ -177,6 +195,36 @@ def build(config, progress=True, chunk=500):
             maps += perceive(ws, poses[a:a + chunk], noise, noise_rng)
             bar.update(min(chunk, len(poses) - a))
         bar.close()
+        out[name] = Split(poses, y, maps)
+    return Dataset(config, places, out["train"], out["test"])
+
+
+def build_recorded(config, ws, progress=True):
+    """A dataset of a recording: its frames parsed as they are, train and test frames from
+    ``ws.split()``, each split in an order shuffled by ``config.seed`` and cut to its size.
+    FramesError for a frame whose pose lies in no place, or a bad frame (nothing is saved)."""
+    from egoloc.labels import LABEL_ID
+    from egoloc.workspace.frames import FramesError, check_other
+    test = ws.split()
+    chosen = []
+    for i, (mask, n) in enumerate(zip((~test, test), (config.n_train, config.n_test))):
+        idx = np.nonzero(mask)[0]
+        chosen.append(idx[np.random.default_rng([config.seed, i]).permutation(len(idx))[:n]])
+    places = make_places(ws, config.classes, ws.poses[chosen[0]], config.seed)
+    out = {}
+    for name, idx in zip(SPLITS, chosen):
+        poses = ws.poses[idx]
+        y = places.classify(poses)
+        if (y < 0).any():
+            k = idx[np.argmax(y < 0)]
+            raise FramesError(f"{ws.folder}: frame {ws.frame_names[k]}'s pose lies in no place "
+                              f"(not free in the recording's free space)")
+        maps, all_other = [], []
+        for k in tqdm(idx, desc=f"{os.path.basename(ws.folder)} {name}", disable=not progress,
+                      unit="view"):
+            maps.append(parse(ws.frame(k)))
+            all_other.append(bool((ws.frame(k) == LABEL_ID["other"]).all()))
+        check_other(ws.folder, [ws.frame_names[k] for k in idx], all_other)
         out[name] = Split(poses, y, maps)
     return Dataset(config, places, out["train"], out["test"])
 
@@ -238,7 +286,8 @@ def load(path, ws=None, expect=None):
 
 
 def path_for(config, root="data"):
-    return os.path.join(root, config.workspace, config.filename)
+    from egoloc.workspace.frames import key
+    return os.path.join(root, key(config.workspace), config.filename)
 
 
 def get(config, root="data", progress=True):

@@ -59,9 +59,12 @@ def _as_poses(poses):
 
 
 class GridPlaces:
-    """Grid place classes of a workspace: ``cell_m`` m cells x ``bin_deg`` degree bins."""
+    """Grid place classes of a workspace: ``cell_m`` m cells x ``bin_deg`` degree bins (None:
+    the workspace's ``place_grid``, 2 m x 30 deg for the simulator)."""
 
-    def __init__(self, ws, cell_m=2.0, bin_deg=30.0):
+    def __init__(self, ws, cell_m=None, bin_deg=None):
+        cell_m = ws.place_grid[0] if cell_m is None else cell_m
+        bin_deg = ws.place_grid[1] if bin_deg is None else bin_deg
         if cell_m <= 0:
             raise ValueError(f"cell_m must be > 0 m, got {cell_m}")
         n_bins = 360.0 / bin_deg if bin_deg > 0 else 0

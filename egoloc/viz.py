@@ -22,6 +22,9 @@ def draw_map(ax, ws, grid_m=2.0, rooms=True):
     first, so tall ones stay visible), the ``grid_m`` place grid, room names."""
     x0, y0, x1, y1 = ws.extent
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color=LABEL_COLORS[1] / 255 * 0.5 + 0.5))
+    if not len(ws.boxes):           # a recording: its free space, occupied cells dark
+        ax.imshow(~ws.free_map, origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
+                  vmin=0, vmax=2.5, interpolation="nearest")
     order = np.argsort(ws.boxes[:, 5])
     for b in ws.boxes[order]:
         lab = int(b[6])

@@ -41,7 +41,8 @@ def start_poses(ws, n, seed, name):
 
 def planner_path(table1_dir, ws_name, clf_name):
     """Where Table 1 saves the planner it trained for (workspace, classifier)."""
-    return os.path.join(table1_dir, "planners", f"{ws_name}-{clf_name}.npz")
+    from egoloc.workspace.frames import key
+    return os.path.join(table1_dir, "planners", f"{key(ws_name)}-{clf_name}.npz")
 
 
 def claim_output(out, config, force=False, ignore=()):
@@ -74,7 +75,8 @@ def claim_output(out, config, force=False, ignore=()):
 def planner_provenance(ws_name, clf):
     """What a Table 1 planner must agree with: its workspace, the exact classifier it learnt
     from (checksum) and the simulator and method versions."""
-    return {"workspace": ws_name, "classifier_checksum": clf.checksum_, **results_version()}
+    from egoloc.workspace.frames import key
+    return {"workspace": key(ws_name), "classifier_checksum": clf.checksum_, **results_version()}
 
 
 def load_planner(table1_dir, ws_name, clf_name, clf):
@@ -92,7 +94,8 @@ def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=
     """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
     trained under ``runs_root`` (FileNotFoundError names the command that trains it), an RRPF
     of ``n_particles``, the default segmentation noise, and ``planner`` (a fresh NNQPlanner
-    over ``actions`` when None)."""
+    over ``actions`` when None). A recording (``ws_name`` its folder) gets no noise: its frames
+    already are perceived."""
     from egoloc import classifiers, workspace
     from egoloc.episode import Robot
     from egoloc.places import GridPlaces
@@ -105,7 +108,8 @@ def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=
     if planner is None:
         planner = NNQPlanner(len(actions), places.n_classes, seed=seed)
     return Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
-                 SegmentationNoise(), actions, n_cycles, unstick=unstick)
+                 None if isinstance(ws, workspace.RecordedWorkspace) else SegmentationNoise(),
+                 actions, n_cycles, unstick=unstick)
 
 
 def init_worker():

@@ -50,7 +50,9 @@ class LongtermConfig:
 
 def default_out(cfg):
     """runs/longterm/WS/, or runs/longterm/WS-no-unstick/ for a walk without the escape."""
-    return os.path.join("runs", "longterm", cfg.workspace + ("" if cfg.unstick else "-no-unstick"))
+    from egoloc.workspace.frames import key
+    return os.path.join("runs", "longterm", key(cfg.workspace) + ("" if cfg.unstick
+                                                                   else "-no-unstick"))
 
 
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False):

@@ -208,7 +208,8 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
                      classifiers.load(cfg.workspace, clf, root=runs_root))
     saved = os.path.join(table1_dir, "config.json")
     t1 = Table1Config.load(saved) if os.path.exists(saved) else Table1Config()
-    out = out or os.path.join("runs", "policy_study", cfg.workspace)
+    from egoloc.workspace.frames import key
+    out = out or os.path.join("runs", "policy_study", key(cfg.workspace))
     claim_output(out, cfg, force, ignore=("workers",))
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first

@@ -92,8 +92,13 @@ def reference_boxes(sim_version, name):
 
 
 def load(name):
-    """One of the preset workspaces ``ws800 ws801 ws802 ws806 ws808``."""
+    """One of the preset workspaces ``ws800 ws801 ws802 ws806 ws808``, or the recording in
+    folder ``name`` (``frames.open_recording``)."""
+    from egoloc.workspace import frames
     if name not in PRESETS:
-        raise ValueError(f"unknown workspace {name!r}; presets are {', '.join(PRESETS)}")
+        if frames.is_recording(name):
+            return frames.open_recording(name)
+        raise ValueError(f"unknown workspace {name!r}; presets are {', '.join(PRESETS)}, or "
+                         f"give a recording's folder (docs/frames.md)")
     nx, ny, seed = PRESETS[name]
     return generate(seed, nx, ny, name=name)

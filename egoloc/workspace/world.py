@@ -16,7 +16,32 @@ RASTER_M = 0.05   # m, resolution of the free-space raster
 SIM_VERSION = 4
 
 
-class Workspace:
+class FreeSpace:
+    """The free-space raster every workspace offers: ``free_map`` (ny, nx) bool of cells of
+    ``raster_res`` m from ``raster_origin``, and the place grid ``place_grid`` (cell m, bin
+    deg) its places are made of."""
+
+    place_grid = (2.0, 30.0)
+
+    @property
+    def raster_grid(self):
+        """(x0 m, y0 m, 1 / raster_res 1/m, nx, ny): the raster as the kernels take it."""
+        ny, nx = self.free_map.shape
+        return (float(self.raster_origin[0]), float(self.raster_origin[1]),
+                1.0 / self.raster_res, nx, ny)
+
+    def is_free(self, x, y):
+        """Robot centre on a free raster cell (the shared occupancy); scalar or array input."""
+        x0, y0, inv_res, nx, ny = self.raster_grid
+        ix = np.floor((np.asarray(x, np.float64) - x0) * inv_res)
+        iy = np.floor((np.asarray(y, np.float64) - y0) * inv_res)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        free = inside & self.free_map[np.where(inside, iy, 0).astype(np.int64),
+                                      np.where(inside, ix, 0).astype(np.int64)]
+        return bool(free) if np.ndim(free) == 0 else free
+
+
+class Workspace(FreeSpace):
     """A closed box world with a camera and a disc robot.
 
     boxes: (n, 7) float64 rows (x0, y0, z0, x1, y1, z1, label), metres.
@@ -56,23 +81,6 @@ class Workspace:
 
     def __repr__(self):
         return f"Workspace({self.name!r}, {len(self.boxes)} boxes, extent={self.extent})"
-
-    @property
-    def raster_grid(self):
-        """(x0 m, y0 m, 1 / raster_res 1/m, nx, ny): the raster as the kernels take it."""
-        ny, nx = self.free_map.shape
-        return (float(self.raster_origin[0]), float(self.raster_origin[1]),
-                1.0 / self.raster_res, nx, ny)
-
-    def is_free(self, x, y):
-        """Robot centre on a free raster cell (the shared occupancy); scalar or array input."""
-        x0, y0, inv_res, nx, ny = self.raster_grid
-        ix = np.floor((np.asarray(x, np.float64) - x0) * inv_res)
-        iy = np.floor((np.asarray(y, np.float64) - y0) * inv_res)
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        free = inside & self.free_map[np.where(inside, iy, 0).astype(np.int64),
-                                      np.where(inside, ix, 0).astype(np.int64)]
-        return bool(free) if np.ndim(free) == 0 else free
 
     def sample_free_poses(self, n, rng, batch=1024):
         """(n, 3) poses (x, y, theta) uniform over free space, theta uniform in [0, 2 pi).
