@@ -315,7 +315,7 @@ class RecordedWorkspace(FreeSpace):
     def sample_free_poses(self, n, rng, batch=1024):
         """(n, 3) recorded poses drawn uniformly (with replacement); the first k are the same
         for every n >= k."""
-        u = np.concatenate([rng.random(batch) for _ in range(-(-n // batch))])[:n]
+        u = np.concatenate([rng.random(batch) for _ in range(-(-n // batch))] or [[]])[:n]
         return self.poses[np.minimum((u * len(self.poses)).astype(np.int64),
                                      len(self.poses) - 1)].copy()
 
@@ -330,7 +330,7 @@ class RecordedWorkspace(FreeSpace):
             return -1
         frames = np.nonzero(self._at == i)[0]
         dh = wrap_angle(self.poses[frames, 2] - pose[2])
-        dh = np.minimum(dh, 2 * np.pi - dh)
+        dh = np.round(np.minimum(dh, 2 * np.pi - dh), 9)     # a tie: the first recorded
         best = int(np.argmin(dh))
         return int(frames[best]) if dh[best] <= bin_rad / 2 + 1e-9 else -1
 
