@@ -8,7 +8,8 @@ One cycle, as the robot runs it::
 
 Modes: ``active`` (the planner chooses; learns when training), ``passive`` (random actions),
 ``single`` (stop after the first viewpoint). The reward is +1 when the filter's top-1 class at
-the last viewpoint is the robot's true class, else -1.
+the last viewpoint is the robot's true class, else -1. Every viewpoint also records the
+filter's metric pose estimate (``RRPF.pose_estimate``) and its position and heading error.
 """
 from __future__ import annotations
 
@@ -49,6 +50,18 @@ class Cycle:
     forward: float = 0.0         # metres driven by this cycle's action
     collided: bool = False       # the action's drive was cut short by an obstacle
     unstuck: bool = False        # the planner's action was replaced by a turn in place
+    estimate: tuple = ()         # the filter's pose estimate (x m, y m, theta rad) here
+
+    @property
+    def position_error(self):
+        """Metres between the filter's pose estimate and the true position."""
+        return float(np.hypot(self.estimate[0] - self.pose[0], self.estimate[1] - self.pose[1]))
+
+    @property
+    def heading_error(self):
+        """Degrees (0..180) between the estimated and the true heading."""
+        d = abs(self.estimate[2] - self.pose[2]) % (2 * np.pi)
+        return float(np.degrees(min(d, 2 * np.pi - d)))
 
 
 @dataclass
@@ -115,7 +128,8 @@ class Robot:
                     action, unstuck = self.turns[int(rng.integers(len(self.turns)))], True
             cycle = Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
                           view if record else None, emap if record else None,
-                          self.pf.poses() if record else None, times, unstuck=unstuck)
+                          self.pf.poses() if record else None, times, unstuck=unstuck,
+                          estimate=self.pf.pose_estimate())
             cycles.append(cycle)
             if last:
                 break

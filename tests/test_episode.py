@@ -65,3 +65,20 @@ def test_an_episode_replays_alike_whatever_ran_before(robot_parts):
     assert [c.top1 for c in first.cycles] == [c.top1 for c in again.cycles]
     for a, b in zip(first.cycles, again.cycles):
         np.testing.assert_array_equal(a.particles, b.particles)
+
+
+def test_the_recorded_pose_estimate_and_its_errors_match_a_plain_reference(robot_parts):
+    import math
+    robot = make_robot(robot_parts)
+    for i, start in enumerate(robot.ws.sample_free_poses(4, np.random.default_rng(9))):
+        end = robot.episode(start, "passive", np.random.default_rng([4, i])).cycles[-1]
+        st = robot.pf.state()                 # the filter as it was at the last viewpoint
+        mine = st["cls"] == end.top1
+        w = st["score"][mine] if st["score"][mine].sum() > 0 else np.ones(mine.sum())
+        x = sum(wi * xi for wi, xi in zip(w, st["x"][mine])) / w.sum()
+        y = sum(wi * yi for wi, yi in zip(w, st["y"][mine])) / w.sum()
+        th = math.atan2(sum(w * st["s"][mine]), sum(w * st["c"][mine])) % (2 * math.pi)
+        assert end.estimate == pytest.approx((x, y, th), abs=1e-9)
+        assert end.position_error == pytest.approx(math.dist((x, y), end.pose[:2]))
+        dh = math.degrees(abs(th - end.pose[2])) % 360
+        assert end.heading_error == pytest.approx(min(dh, 360 - dh), abs=1e-9)

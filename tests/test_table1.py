@@ -95,3 +95,19 @@ def test_topk_accuracy_counts_ties_at_random_not_by_class_id():
         assert acc[k] == pytest.approx(hits[k] / (400 * 300), abs=0.01)
     flat = common.topk_accuracy(np.zeros((12, 12)), np.arange(12))
     assert flat == {1: pytest.approx(1 / 12), 5: pytest.approx(5 / 12)}
+
+
+def test_pose_error_statistics_of_a_cell():
+    pos = [0.1, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 2.0, 3.0, 5.0]
+    head = [1, 20, 5, 14, 2, 3, 4, 5, 6, 179]
+    rows = [{"workspace": "ws806", "classifier": "gcn", "mode": "active", "episode": i,
+             "success": 1, "position_error_m": p, "heading_error_deg": h}
+            for i, (p, h) in enumerate(zip(pos, head))]
+    m = table1.summarise(rows)["gcn"]["active"]["ws806"]
+    assert m["position_median_m"] == pytest.approx(0.7)          # (0.6 + 0.8) / 2
+    assert m["heading_median_deg"] == pytest.approx(5.0)
+    assert m["position_p90_m"] == pytest.approx(3.0 + 0.1 * (5.0 - 3.0))
+    assert m["within_pct"] == 30.0         # 0.1/1, 0.3/5, 0.4/14 deg (0.2 m is 20 deg off)
+    assert "0.70 m / 5 deg / 30.0 %" in table1.pose_markdown(
+        table1.summarise(rows), table1.Table1Config(workspaces=("ws806",), classifiers=("gcn",),
+                                                    modes=("active",)))

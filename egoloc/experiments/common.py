@@ -138,6 +138,22 @@ def mcnemar_p(a, b):
     return 1.0 if n01 + n10 == 0 else float(binomtest(n01, n01 + n10).pvalue)
 
 
+WITHIN_M, WITHIN_DEG = 0.5, 15.0   # a metric pose estimate "within" both is near enough
+
+
+def pose_error_stats(position_m, heading_deg):
+    """Median and 90th percentile of position (m) and heading (deg) errors, and the percent
+    of estimates within WITHIN_M and WITHIN_DEG; {} without errors (an older run)."""
+    pos, head = np.asarray(position_m, float), np.asarray(heading_deg, float)
+    if not len(pos):
+        return {}
+    return {"position_median_m": float(np.median(pos)),
+            "position_p90_m": float(np.percentile(pos, 90)),
+            "heading_median_deg": float(np.median(head)),
+            "heading_p90_deg": float(np.percentile(head, 90)),
+            "within_pct": 100.0 * float(np.mean((pos <= WITHIN_M) & (head <= WITHIN_DEG)))}
+
+
 def topk_accuracy(scores, y, ks=(1, 5)):
     """Expected fraction of rows whose true class is among the k best when ties are broken
     uniformly at random (never by class index): with g classes scoring higher than the true

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from egoloc.experiments import train
-from egoloc.experiments.common import claim_output, make_robot, stream
+from egoloc.experiments.common import claim_output, make_robot, pose_error_stats, stream
 from egoloc.fileio import write_csv, write_json
 
 PACE_EPISODES = 50    # the walk says how long it will take after this many episodes
@@ -106,7 +106,9 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
                      "start_theta": round(float(res.cycles[0].pose[2]), 4),
                      "x": round(float(res.cycles[-1].pose[0]), 3),
                      "y": round(float(res.cycles[-1].pose[1]), 3),
-                     "theta": round(float(res.cycles[-1].pose[2]), 4)})
+                     "theta": round(float(res.cycles[-1].pose[2]), 4),
+                     "position_error_m": round(res.cycles[-1].position_error, 4),
+                     "heading_error_deg": round(res.cycles[-1].heading_error, 3)})
         path += [c.pose[:2] for c in res.cycles[1:]]
         pose = res.cycles[-1].pose
     wall = time.perf_counter() - t0
@@ -130,6 +132,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
         "top1_class_visited": pct([r for r in ev if r["start_class_visited"] == 1]),
         "top1_class_not_visited": pct([r for r in ev if r["start_class_visited"] == 0]),
         "wall_seconds": wall, "paper": PAPER,
+        "pose_error": pose_error_stats([r["position_error_m"] for r in ev],
+                                       [r["heading_error_deg"] for r in ev]),
     }
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
@@ -149,7 +153,9 @@ def main(cfg, runs_root="runs/train", out=None, force=False):
             f"{f(m['top1_not_visited'])} (paper {p['top1_not_visited']}) "
             f"[by class: visited {f(m['top1_class_visited'])}, not visited "
             f"{f(m['top1_class_not_visited'])}], distance {m['distance_m']:.1f} m "
-            f"(paper {p['distance_m']}) -> {out}/")
+            f"(paper {p['distance_m']}); pose at the last viewpoint: median "
+            f"{m['pose_error']['position_median_m']:.2f} m, "
+            f"{m['pose_error']['heading_median_deg']:.0f} deg -> {out}/")
 
 
 def _experienced(pose, seen, tree, cfg):

@@ -20,9 +20,10 @@ from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import MODES, TABLE1_ACTIONS
-from egoloc.experiments.common import (claim_output, init_worker, load_planner, make_robot,
-                                       mcnemar_p, planner_path, planner_provenance,
-                                       results_version, start_poses, stream, wilson)
+from egoloc.experiments.common import (WITHIN_DEG, WITHIN_M, claim_output, init_worker,
+                                       load_planner, make_robot, mcnemar_p, planner_path,
+                                       planner_provenance, pose_error_stats, results_version,
+                                       start_poses, stream, wilson)
 from egoloc.fileio import write_csv, write_json, write_text
 
 PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
@@ -122,6 +123,8 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
             rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
                          "episode": i, "success": int(res.success), "top1": end.top1,
                          "true_class": end.true_class,
+                         "position_error_m": round(end.position_error, 4),
+                         "heading_error_deg": round(end.heading_error, 3),
                          "start_x": round(float(pose[0]), 4), "start_y": round(float(pose[1]), 4),
                          "start_theta": round(float(pose[2]), 5),
                          "actions": " ".join(str(c.action) for c in res.cycles[:-1])})
@@ -133,17 +136,22 @@ def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
 
 
 def summarise(rows):
-    """metrics[clf][mode][ws] = {top1, lo, hi, n} in percent, from per-episode rows."""
+    """metrics[clf][mode][ws] = {top1, lo, hi, n} in percent and the pose error statistics
+    at the last viewpoint (``pose_error_stats``), from per-episode rows."""
     metrics = {}
     for r in rows:
         m = metrics.setdefault(r["classifier"], {}).setdefault(r["mode"], {})
-        m.setdefault(r["workspace"], []).append(int(r["success"]))
+        m.setdefault(r["workspace"], []).append(r)
     for clf, modes in metrics.items():
         for mode, per_ws in modes.items():
-            for ws, s in per_ws.items():
+            for ws, cell in per_ws.items():
+                s = [int(r["success"]) for r in cell]
                 lo, hi = wilson(sum(s), len(s))
+                errors = [(float(r["position_error_m"]), float(r["heading_error_deg"]))
+                          for r in cell if r.get("position_error_m") not in (None, "")]
                 per_ws[ws] = {"top1": 100 * sum(s) / len(s), "lo": 100 * lo, "hi": 100 * hi,
-                              "n": len(s)}
+                              "n": len(s), **pose_error_stats(*zip(*errors) if errors else
+                                                             ((), ()))}
     return metrics
 
 
@@ -203,6 +211,24 @@ def table_markdown(metrics, config):
     return "\n".join(lines)
 
 
+def pose_markdown(metrics, config):
+    """The metric pose estimate at the last viewpoint, per cell: median position error (m) /
+    median heading error (deg) / percent within WITHIN_M and WITHIN_DEG."""
+    lines = ["| classifier | mode | " + " | ".join(w.removeprefix("ws") for w in
+                                                  config.workspaces) + " |",
+             "|---|---|" + "---|" * len(config.workspaces)]
+    for clf in config.classifiers:
+        for mode in config.modes:
+            cells = []
+            for ws in config.workspaces:
+                m = metrics.get(clf, {}).get(mode, {}).get(ws, {})
+                cells.append(f"{m['position_median_m']:.2f} m / {m['heading_median_deg']:.0f} "
+                             f"deg / {m['within_pct']:.1f} %" if "within_pct" in m else "-")
+            lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | {mode} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def load_rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -225,7 +251,12 @@ def write_outputs(rows, extra, config, out, wall_s, version=None):
             f"{config.n_particles} particles. Wall time {wall_s / 60:.1f} min.\n\n"
             + table_markdown(metrics, config) + "\n\n"
             "Active against passive on the same test episodes: top-1 difference in points "
-            "and the exact paired McNemar p.\n\n" + tests_markdown(tests, config) + "\n")
+            "and the exact paired McNemar p.\n\n" + tests_markdown(tests, config) + "\n\n"
+            "Metric pose estimate at the last viewpoint (the score-weighted mean position and "
+            "circular mean heading of the particles of the top-1 class): median position "
+            f"error / median heading error / episodes within {WITHIN_M:g} m and "
+            f"{WITHIN_DEG:g} deg. The 90th percentiles are in metrics.json.\n\n"
+            + pose_markdown(metrics, config) + "\n")
     write_text(os.path.join(out, "table1.md"), text)
     return metrics
 
