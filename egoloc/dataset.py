@@ -22,7 +22,7 @@ CLASSES = ("grid", "kmeans")   # place partitions: GridPlaces, KMeansPlaces
 
 # Training views per place class of a preset's 2 m x 30 deg grid: chosen from the validation
 # learning curves of egoloc.experiments.learning_curve (docs/learning_curve.md).
-TRAIN_VIEWS_PER_CLASS = 150
+TRAIN_VIEWS_PER_CLASS = 200
 
 
 def default_n_train(workspace):

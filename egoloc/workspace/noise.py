@@ -91,11 +91,18 @@ class SegmentationNoise:
     boundaries move by about warp_px pixels (standard deviation of a field smooth over
     warp_cell_px pixels) plus jitter_px of fine jitter, and on average n_blobs spurious blobs appear. ``level`` scales
     every effect: 0 = clean, 1 = the calibrated PSPNet-like default.
+
+    Calibration (simulator 5, against single-view validation accuracy only): per-view swaps
+    are off by default (p_swap 0) and spurious blobs rare (n_blobs 0.5), since a network
+    misreads an object the same way from every viewpoint; the pixel error they made is moved
+    into the boundary band (warp_px 23), where a network makes most of its errors, and more of
+    it onto the outlines of objects than onto the straight lines between wall, floor and
+    ceiling (structure_scale 0.45).
     """
 
-    def __init__(self, level=1.0, seed=0, p_object=0.2, p_swap=0.12, p_miss=0.3,
-                 small_px=600, thin_px=8, big_px=6000, warp_px=15.0, warp_cell_px=32,
-                 jitter_px=3.0, n_blobs=2.5, max_objects=1 << 16):
+    def __init__(self, level=1.0, seed=0, p_object=0.2, p_swap=0.0, p_miss=0.3,
+                 small_px=600, thin_px=8, big_px=6000, warp_px=23.0, warp_cell_px=32,
+                 jitter_px=3.0, n_blobs=0.5, structure_scale=0.45, max_objects=1 << 16):
         if not 0 <= level <= MAX_LEVEL:
             raise ValueError(f"noise level must be a number in 0..{MAX_LEVEL:g} (0 = clean, "
                              f"1 = PSPNet-like), got {level}")
@@ -104,7 +111,7 @@ class SegmentationNoise:
         self.p_object, self.p_swap, self.p_miss = p_object, p_swap, p_miss
         self.small_px, self.thin_px, self.big_px = small_px, thin_px, big_px
         self.warp_px, self.jitter_px, self.n_blobs = warp_px, jitter_px, n_blobs
-        self.warp_cell_px = warp_cell_px
+        self.warp_cell_px, self.structure_scale = warp_cell_px, structure_scale
         self._rng = np.random.default_rng(seed)
         objects = np.random.default_rng([seed, 1])
         self._object_u = objects.random(max_objects)       # persistent draw per box index
@@ -120,7 +127,8 @@ class SegmentationNoise:
         rng = self._rng if rng is None else rng
         out = self._regions(labels, ids, rng)
         lv = self.level
-        out = self._warp(out, rng, self.warp_px * lv, self.warp_cell_px, self.jitter_px * lv)
+        out = self._warp(out, rng, self.warp_px * lv, self.warp_cell_px, self.jitter_px * lv,
+                         self.structure_scale)
         self._blobs(out, rng, self.n_blobs * lv)
         return out
 
@@ -157,7 +165,7 @@ class SegmentationNoise:
         return out
 
     @staticmethod
-    def _warp(labels, rng, warp_px, cell_px, jitter_px, structure_scale=0.6):
+    def _warp(labels, rng, warp_px, cell_px, jitter_px, structure_scale):
         """Labels resampled through a smooth random displacement field; where the result
         and the source both are wall, floor or ceiling, through ``structure_scale`` times the
         field (a network draws the long straight lines between them better)."""

@@ -13,7 +13,9 @@ RASTER_M = 0.05   # m, resolution of the free-space raster
 # looks like or where the robot can be: datasets carry it in their file name, so stale ones are
 # never reused. 3: free space is the raster the filter uses (was: exact disc test).
 # 4: richer apartments (furnished by rules, no copy-pasted rooms) and structured noise.
-SIM_VERSION = 4
+# 5: noise calibrated on validation views: no per-view whole-object swaps, fewer blobs, a
+# wider boundary band.
+SIM_VERSION = 5
 
 
 class FreeSpace:
