@@ -2,7 +2,9 @@
 
 One ``.npz`` file per (workspace, parameters) under ``data/<ws>/`` (no pickles). Maps are
 stored flat: node feature ids, node pixel boxes and undirected edge pairs, each with an
-offset array per split. Train and test poses are drawn from independent random streams.
+offset array per split. Train and test poses are drawn from independent random streams, and
+the segmentation noise of every block of BLOCK views from its own stream, so blocks can be
+built apart (in any order, by any worker) and give the same dataset.
 """
 from __future__ import annotations
 
@@ -161,7 +163,10 @@ def perceive(ws, poses, noise, rng):
     return [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
 
 
-def build(config, progress=True, chunk=500):
+BLOCK = 500   # views per noise stream: block b of split i draws from rng([seed, i, 2, b])
+
+
+def build(config, progress=True):
     """Generate a dataset in memory (a recording's: ``build_recorded``)."""
     from egoloc import workspace
     from egoloc.workspace import SegmentationNoise
@@ -187,13 +192,13 @@ def build(config, progress=True, chunk=500):
             bad = np.nonzero(y < 0)[0]
             poses[bad] = ws.sample_free_poses(len(bad), rng)
             y[bad] = places.classify(poses[bad])
-        noise_rng = np.random.default_rng([config.seed, i, 2])
         maps = []
         bar = tqdm(total=len(poses), desc=f"{config.workspace} {name}", disable=not progress,
                    unit="view")
-        for a in range(0, len(poses), chunk):
-            maps += perceive(ws, poses[a:a + chunk], noise, noise_rng)
-            bar.update(min(chunk, len(poses) - a))
+        for b, a in enumerate(range(0, len(poses), BLOCK)):
+            maps += perceive(ws, poses[a:a + BLOCK], noise,
+                             np.random.default_rng([config.seed, i, 2, b]))
+            bar.update(min(BLOCK, len(poses) - a))
         bar.close()
         out[name] = Split(poses, y, maps)
     return Dataset(config, places, out["train"], out["test"])
