@@ -230,3 +230,23 @@ def test_export_refuses_an_existing_folder_and_a_bad_lattice(recording, tmp_path
     assert main(["export", "ws806", "--out", str(tmp_path / "x"), "--lattice", "0"]) == 2
     assert "a lattice needs a step" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and os.listdir(tmp_path) == []
+
+
+def test_the_commands_run_a_recording_end_to_end(tmp_path, monkeypatch, capsys):
+    """export -> reproduce --quick (dataset, both classifiers, single-view evaluation, planner,
+    all three modes) -> episode, on a 1 m lattice of ws806, in a scratch folder."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "ws806", "--out", "rec", "--lattice", "1", "--noise", "1"]) == 0
+    assert main(["reproduce", "--quick", "--workers", "1", "--workspaces", "rec",
+                 "--out", "t1"]) == 0
+    metrics = json.loads((tmp_path / "t1" / "metrics.json").read_text())["top1"]
+    for clf in ("gcn", "histogram"):
+        for mode in ("active", "passive", "single"):
+            assert metrics[clf][mode]["rec"]["n"] == 100
+    trained = json.loads(next((tmp_path / "runs" / "train-quick").glob("rec-rec-*-gcn"))
+                         .joinpath("metrics.json").read_text())
+    assert trained["n_train"] + trained["n_test"] == len(workspace.load("rec").poses)
+    capsys.readouterr()
+    assert main(["episode", "rec", "--mode", "active", "--table1", "t1", "--runs",
+                 "runs/train-quick", "--viz", "ep.png"]) == 0
+    assert "reward" in capsys.readouterr().out and (tmp_path / "ep.png").stat().st_size > 0
