@@ -27,6 +27,7 @@ LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 
           "epochs": (1, 1000), "workers": (1, 256), "index": (0, 999_999)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
+        "n_kidnappings": "episodes",
         "epochs": "epochs", "workers": "workers"}
 
 
@@ -160,6 +161,13 @@ def cmd_study(args):
                             table1_dir=args.table1, force=args.force)
 
 
+def cmd_kidnap(args):
+    from egoloc.experiments import kidnap
+    return kidnap.main(_config(kidnap.KidnapConfig, args, "workspace", "classifier",
+                               "n_kidnappings", "seed"), runs_root=args.runs, out=args.out,
+                       force=args.force)
+
+
 def cmd_bench(args):
     from egoloc.experiments import bench
     return bench.main(args.out)
@@ -275,6 +283,19 @@ def build_parser():
     st.add_argument("--force", action="store_true",
                     help="replace a study made with other settings")
     st.set_defaults(func=cmd_study)
+
+    from egoloc.experiments.kidnap import KidnapConfig
+    kd = sub.add_parser("kidnap", help="recovery from kidnappings, with and without each "
+                                       "remedy -> runs/kidnap/WS/")
+    kd.add_argument("workspace", metavar="name", nargs="?", default=KidnapConfig.workspace)
+    _field(kd, "--classifier", KidnapConfig, "classifier", choices=CLASSIFIERS)
+    _field(kd, "--kidnappings", KidnapConfig, "n_kidnappings")
+    _field(kd, "--seed", KidnapConfig, "seed")
+    kd.add_argument("--runs", default=TRAINED, help="trained classifiers")
+    kd.add_argument("--out", help="folder (default runs/kidnap/WS)")
+    kd.add_argument("--force", action="store_true",
+                    help="replace results made with other settings")
+    kd.set_defaults(func=cmd_kidnap)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.add_argument("--out", default="runs/bench", help="folder for the benchmark")

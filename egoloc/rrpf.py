@@ -233,7 +233,17 @@ class RRPF:
     """
 
     def __init__(self, ws, places, n_particles=10_000, seed=0, motion_noise=None,
-                 collision="stop", weight="score", tau=1.0, carry=True, pool_size=1 << 21):
+                 collision="stop", weight="score", tau=1.0, carry=True, pool_size=1 << 21,
+                 min_ess=0.0, recovery_alpha=None):
+        if not 0.0 <= min_ess <= 1.0:
+            raise ValueError(f"min_ess is a fraction of the particles in 0..1, got {min_ess}")
+        if min_ess and (weight == "latest" or not carry):
+            raise ValueError("ESS-gated resampling needs weights that carry the fused score "
+                             "(weight score, square or exp, and carry)")
+        if recovery_alpha is not None and not (
+                len(recovery_alpha) == 2 and 0 < recovery_alpha[0] < recovery_alpha[1] <= 1):
+            raise ValueError(f"recovery_alpha is (slow, fast) with 0 < slow < fast <= 1, got "
+                             f"{recovery_alpha}")
         if n_particles < 1:
             raise ValueError(f"n_particles must be >= 1, got {n_particles}")
         if weight not in WEIGHTS:
@@ -280,6 +290,9 @@ class RRPF:
         self._pooled_fresh = False             # _pooled holds class_scores of the particles
         self._tie_u = 0.5                      # uniform that breaks top-1 ties, per update
         self.n_reinit = 0
+        self.min_ess, self.recovery_alpha = float(min_ess), recovery_alpha
+        self.w_slow = self.w_fast = 0.0        # averages of the mean particle rr (recovery)
+        self.n_resampled = self.n_injected = 0
         self.reset()
 
     def _draw(self, kind, size):
@@ -329,18 +342,79 @@ class RRPF:
         self._pooled_fresh = False
 
     def update(self, rr):
-        """Fuse the reciprocal-rank vector ``rr`` (K,) of the current view, then resample."""
+        """Fuse the reciprocal-rank vector ``rr`` (K,) of the current view, then resample
+        (with ``min_ess``: only when the effective sample size of the weights is below
+        min_ess x n); with ``recovery_alpha``, then inject uniform particles (``_inject``)."""
         rr = np.ascontiguousarray(rr, dtype=np.float64)
         if rr.shape != (self.n_classes,):
             raise ValueError(f"rr must have shape ({self.n_classes},), got {rr.shape}")
+        fit = (float(np.mean(np.where(self._cls >= 0, rr[np.maximum(self._cls, 0)], 0.0)))
+               if self.recovery_alpha else 0.0)
         if self._update_once(rr) == 0.0:
             self.n_reinit += 1
             self.reset()
             self._update_once(rr)
+        if self.recovery_alpha:
+            self._inject(fit)
         self._tie_u = float(self._draw("uniform", 1)[0])
 
+    def reset_uniform(self):
+        """A global relocalisation request: forget everything, particles uniform again."""
+        self.reset()
+
+    def effective_sample_size(self, weights):
+        """(sum w)^2 / sum w^2 of resampling weights (n for uniform ones, 1 for one)."""
+        return float(weights.sum() ** 2 / max(float(weights @ weights), 1e-300))
+
+    def _weights(self):
+        """The resampling weights ``update_kernel`` uses, from the fused scores."""
+        score, alive = self._particles[4], self._cls >= 0
+        if self.weight == "exp":
+            w = np.exp((score - (score[alive].max() if alive.any() else 0.0)) / self.tau)
+        else:
+            w = score * score if self.weight == "square" else score.copy()
+        return np.where(alive, w, 0.0)
+
+    def _inject(self, fit):
+        """Augmented MCL (as AMCL's recovery_alpha_slow / _fast): ``fit``, the mean rr of the
+        view at the particles, updates a slow and a fast average; each particle is then
+        replaced, with probability max(0, 1 - w_fast / w_slow), by one drawn uniformly over
+        free space that keeps the replaced particle's score, so it competes on the views to
+        come. The averages persist across ``reset``."""
+        slow, fast = self.recovery_alpha
+        if self.w_slow == 0.0:
+            self.w_slow = self.w_fast = fit
+        self.w_slow += slow * (fit - self.w_slow)
+        self.w_fast += fast * (fit - self.w_fast)
+        p = max(0.0, 1.0 - self.w_fast / self.w_slow) if self.w_slow > 0 else 0.0
+        u = self._draw("uniform", 5 * self.n).reshape(5, self.n)
+        new = np.flatnonzero(u[4] < p)
+        if len(new):
+            k = np.minimum((u[0, new] * len(self._free_ix)).astype(np.int64),
+                           len(self._free_ix) - 1)
+            res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
+            a = 2.0 * np.pi * u[3, new]
+            self._particles[0, new] = x0 + (self._free_ix[k] + u[1, new]) * res
+            self._particles[1, new] = y0 + (self._free_iy[k] + u[2, new]) * res
+            self._particles[2, new], self._particles[3, new] = np.cos(a), np.sin(a)
+            classify_kernel(self._particles, self._cls, *self.geometry.lookup)
+            self._pooled_fresh = False
+            self.n_injected += len(new)
+
     def _update_once(self, rr):
-        """One fusion + resampling; returns the total weight (0: nothing done)."""
+        """One fusion + resampling; returns the total weight (0: nothing done). With
+        ``min_ess`` the fusion is done here and the kernel, given rr = 0, only resamples,
+        when the effective sample size is below min_ess x n."""
+        if self.min_ess:
+            alive = self._cls >= 0
+            self._particles[4] += np.where(alive, rr[np.maximum(self._cls, 0)], 0.0)
+            w = self._weights()
+            if w.sum() > 0 and self.effective_sample_size(w) >= self.min_ess * self.n:
+                self._draw("uniform", 1)               # the draw resampling would take
+                self._pooled_fresh = False
+                return float(w.sum())
+            rr = np.zeros_like(rr)
+        self.n_resampled += 1
         total = update_kernel(self._particles, self._spare, self._cls, self._cls_q, rr,
                               WEIGHTS.index(self.weight), self.tau, self.carry,
                               self._draw("uniform", 1)[0], self._pooled)

@@ -26,7 +26,7 @@ def results_version():
 # episodes, the per-episode noise streams, the long-term walk and the benchmark.
 STREAMS = {"train_starts": 10, "test_starts": 11, "val_starts": 12,
            "train_episode": 20, "test_episode": 30, "longterm": 40,
-           "bench_starts": 50, "bench_episode": 51, "val_episode": 60}
+           "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "kidnap": 70}
 
 
 def stream(seed, name, *index):
