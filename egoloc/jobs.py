@@ -1,0 +1,151 @@
+"""Independent jobs: one way to run them, in this process, on local worker processes, or on a
+Dask cluster, with their results returned in the order of the jobs.
+
+A job is a module-level function and a tuple of arguments that describe it completely: all of
+its randomness comes from that description (seed streams keyed by workspace, cell and
+episode index), never from which worker runs it or when, so every backend gives the same
+results. Backends:
+
+- ``local`` (default): ``jobs`` spawned worker processes (spawn, since OpenMP is not fork-safe
+  once torch is loaded); default ``jobs`` = the machine's core count; ``jobs=1`` runs in this
+  process (for debugging);
+- ``dask``: ``scheduler`` (``tcp://HOST:PORT``, or the environment variable
+  ``EGOLOC_SCHEDULER``) names a running Dask scheduler; the same jobs are submitted to it.
+
+Threads: every job runs torch on one thread (so a GCN's sums are added in one order and its
+weights do not depend on the number of jobs) and Numba on cores // jobs threads locally, one
+on Dask (whose workers run as many tasks at once as they have threads); Numba's parallel
+kernels give the same results on any number of threads. Jobs x threads never exceed the
+cores. A worker that dies fails the run with a message naming the job; callers write their
+outputs only after every job has returned, so nothing is half-written.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+
+from tqdm import tqdm
+
+SCHEDULER_ENV = "EGOLOC_SCHEDULER"
+MAX_JOBS = 256
+
+
+def cores():
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                       # not on Linux
+        return os.cpu_count() or 1
+
+
+def set_threads(numba_threads):
+    """One torch thread, ``numba_threads`` Numba threads (at most its pool's size)."""
+    import torch
+    from numba import config as numba_config, set_num_threads
+    torch.set_num_threads(1)
+    set_num_threads(max(1, min(numba_threads, numba_config.NUMBA_NUM_THREADS)))
+
+
+def _call(fn, args, numba_threads):
+    """A job as a worker runs it: threads set, then fn(*args)."""
+    set_threads(numba_threads)
+    return fn(*args)
+
+
+class JobError(RuntimeError):
+    """A job that could not finish because its worker died; the message names the job."""
+
+
+class Runner:
+    """Runs lists of jobs on one backend (see the module); ``map`` keeps their order."""
+
+    def __init__(self, jobs=None, scheduler=None):
+        self.scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
+        if jobs is not None and not 1 <= int(jobs) <= MAX_JOBS:
+            raise ValueError(f"--jobs must be an integer in 1..{MAX_JOBS}, got {jobs}")
+        self.jobs = cores() if jobs is None else int(jobs)
+        if self.scheduler:
+            try:
+                import distributed  # noqa: F401
+            except ImportError:
+                raise ValueError("a Dask scheduler needs Dask's distributed engine: "
+                                 "pip install 'egoloc[dask]'") from None
+
+    def __repr__(self):
+        return (f"Runner(dask {self.scheduler})" if self.scheduler else
+                f"Runner(local, {self.jobs} job{'s' if self.jobs > 1 else ''})")
+
+    @property
+    def in_process(self):
+        return not self.scheduler and self.jobs == 1
+
+    def map(self, fn, jobs, desc=None, name=None, progress=True):
+        """[fn(*job) for job in jobs], run on the backend; ``name(job)`` (default: the job's
+        index) names a job in progress bars and errors."""
+        jobs = [tuple(j) for j in jobs]
+        name = name or (lambda job: "")
+        bar = tqdm(total=len(jobs), desc=desc, disable=not progress or not jobs)
+        try:
+            if self.scheduler:
+                return self._dask(fn, jobs, name, bar)
+            if self.jobs == 1 or len(jobs) <= 1:
+                return self._here(fn, jobs, bar)
+            return self._local(fn, jobs, name, bar)
+        finally:
+            bar.close()
+
+    def _here(self, fn, jobs, bar):
+        import torch
+        before = torch.get_num_threads()
+        try:
+            out = []
+            for job in jobs:
+                out.append(_call(fn, job, cores()))
+                bar.update()
+            return out
+        finally:
+            torch.set_num_threads(before)
+
+    def _local(self, fn, jobs, name, bar):
+        import multiprocessing as mp
+        workers = min(self.jobs, len(jobs))
+        threads = max(1, cores() // workers)
+        out = [None] * len(jobs)
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_call, fn, job, threads): i for i, job in enumerate(jobs)}
+            try:
+                for f in as_completed(futures):
+                    out[futures[f]] = f.result()
+                    bar.update()
+            except BrokenProcessPool:
+                lost = [i for f, i in futures.items() if not f.done() or f.exception()]
+                first = lost[0] if lost else 0
+                raise JobError(f"a worker process died while running job {first} "
+                               f"{name(jobs[first])}".rstrip() + f" ({len(lost)} job(s) lost); "
+                               "nothing was written") from None
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+        return out
+
+    def _dask(self, fn, jobs, name, bar):
+        from distributed import Client, KilledWorker, as_completed as dask_completed
+        with Client(self.scheduler, set_as_default=False) as client:
+            futures = [client.submit(_call, fn, job, 1, pure=False) for job in jobs]
+            index = {f.key: i for i, f in enumerate(futures)}
+            out = [None] * len(jobs)
+            try:
+                for f in dask_completed(futures):
+                    out[index[f.key]] = f.result()
+                    bar.update()
+            except KilledWorker:
+                lost = [index[f.key] for f in futures if f.status != "finished"]
+                first = lost[0] if lost else 0
+                raise JobError(f"a Dask worker died while running job {first} "
+                               f"{name(jobs[first])}".rstrip() + "; nothing was written"
+                               ) from None
+            finally:
+                client.cancel([f for f in futures if not f.done()])
+        return out
