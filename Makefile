@@ -10,6 +10,9 @@ export MPLBACKEND := Agg
 # FORCE=1 replaces results that were made with other settings
 QUICK ?=
 FORCE ?=
+# make reproduce JOBS=1: in one process; SCHEDULER=tcp://HOST:PORT: on a Dask cluster
+JOBS ?=
+SCHEDULER ?=
 
 venv: .venv/.installed
 
@@ -30,7 +33,7 @@ demo: venv
 	$(PY) -m egoloc demo -o runs/demo
 
 reproduce: venv
-	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick) $(if $(filter 1 yes true,$(FORCE)),--force)
+	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick) $(if $(filter 1 yes true,$(FORCE)),--force) $(if $(JOBS),--jobs $(JOBS)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
 bench: venv
 	$(PY) -m egoloc bench

@@ -24,11 +24,11 @@ DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
 # (lowest, highest) value of each kind of integer option; a seed seeds a generator and is
 # never a loop count, an episode index is checked against the run it replays
 LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
-          "epochs": (1, 1000), "workers": (1, 256), "index": (0, 999_999)}
+          "epochs": (1, 1000), "jobs": (1, 256), "index": (0, 999_999)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
         "n_kidnappings": "episodes",
-        "epochs": "epochs", "workers": "workers"}
+        "epochs": "epochs"}
 
 
 class _ParseError(Exception):
@@ -86,6 +86,20 @@ def _field(parser, flag, cls, name, **kw):
 
 
 
+def _jobs_options(parser):
+    """--jobs and --scheduler: where the command's independent jobs run (egoloc.jobs)."""
+    parser.add_argument("--jobs", type=_bounded("jobs"), default=None,
+                        help="local worker processes (default: one per core; 1: in this "
+                             "process)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                        help="run the jobs on this Dask scheduler (default: $EGOLOC_SCHEDULER)")
+
+
+def _runner(args):
+    from egoloc.jobs import Runner
+    return Runner(args.jobs, args.scheduler)
+
+
 def _config(cls, args, *names):
     """``cls`` from the parsed values of its fields ``names``."""
     return cls(**{n: getattr(args, n) for n in names})
@@ -115,8 +129,9 @@ def cmd_dataset(args):
         raise ValueError("give a workspace name or --frames DIR (a recording), not both")
     args.workspace = args.workspace or args.frames
     check_output_dir(args.root, "dataset folder")
-    return dataset.main(_config(DatasetConfig, args, "workspace", "n_train", "n_test", "seed",
-                                "classes"), root=args.root)
+    config = _config(DatasetConfig, args, "workspace", "n_train", "n_test", "seed", "classes")
+    with _runner(args) as runner:
+        return dataset.main(config, root=args.root, runner=runner)
 
 
 def cmd_export(args):
@@ -142,8 +157,8 @@ def cmd_episode(args):
 
 def cmd_reproduce(args):
     from egoloc.experiments import table1
-    return table1.main(args.quick, args.workers, args.workspaces.split(","), args.out,
-                       args.force)
+    with _runner(args) as runner:
+        return table1.main(args.quick, runner, args.workspaces.split(","), args.out, args.force)
 
 
 def cmd_longterm(args):
@@ -156,9 +171,16 @@ def cmd_longterm(args):
 
 def cmd_study(args):
     from egoloc.experiments import policy_study
-    return policy_study.run(_config(StudyConfig, args, "workspace", "n_val_episodes",
-                                    "n_train_episodes"), out=args.out, runs_root=args.runs,
-                            table1_dir=args.table1, force=args.force)
+    config = _config(StudyConfig, args, "workspace", "n_val_episodes", "n_train_episodes")
+    with _runner(args) as runner:
+        return policy_study.run(config, out=args.out, runs_root=args.runs,
+                                table1_dir=args.table1, force=args.force, runner=runner)
+
+
+def cmd_sweep(args):
+    from egoloc.experiments import sweep
+    with _runner(args) as runner:
+        return sweep.main(args.config, args.out, runner, args.force)
 
 
 def cmd_kidnap(args):
@@ -206,6 +228,7 @@ def build_parser():
     _field(ds, "--seed", DatasetConfig, "seed")
     _field(ds, "--classes", DatasetConfig, "classes", choices=CLASSES)
     ds.add_argument("--root", default=DATA, help="dataset folder")
+    _jobs_options(ds)
     ds.set_defaults(func=cmd_dataset)
 
     ex = sub.add_parser("export", help="write views of a workspace as a recording "
@@ -251,7 +274,7 @@ def build_parser():
 
     rp = sub.add_parser("reproduce", help="the paper's Table 1 -> runs/table1/")
     rp.add_argument("--quick", action="store_true", help="smoke version (a few minutes)")
-    _field(rp, "--workers", Table1Config, "workers", help="worker processes")
+    _jobs_options(rp)
     rp.add_argument("--workspaces", default=",".join(Table1Config.workspaces),
                     help="comma-separated presets")
     rp.add_argument("--out", help="folder for Table 1 (default runs/table1[-quick])")
@@ -282,7 +305,16 @@ def build_parser():
     st.add_argument("--out", help="folder for the study (default runs/policy_study/WS)")
     st.add_argument("--force", action="store_true",
                     help="replace a study made with other settings")
+    _jobs_options(st)
     st.set_defaults(func=cmd_study)
+
+    sw = sub.add_parser("sweep", help="a grid of Table 1 cells from a TOML / JSON config "
+                                      "-> runs/sweep/NAME/ (resumes)")
+    sw.add_argument("config", help="the sweep's .toml or .json file")
+    sw.add_argument("--out", default="runs/sweep", help="folder of sweeps")
+    sw.add_argument("--force", action="store_true", help="redo finished runs")
+    _jobs_options(sw)
+    sw.set_defaults(func=cmd_sweep)
 
     from egoloc.experiments.kidnap import KidnapConfig
     kd = sub.add_parser("kidnap", help="recovery from kidnappings, with and without each "

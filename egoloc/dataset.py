@@ -8,6 +8,7 @@ built apart (in any order, by any worker) and give the same dataset.
 """
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import asdict, dataclass
 
@@ -55,6 +56,8 @@ class DatasetConfig:
     seed: int = 0
     classes: str = "grid"        # grid | kmeans
     noise_level: float = 1.0     # segmentation noise (1 = calibrated PSPNet-like)
+    cell_m: float = 2.0          # place grid: cell size (m) x heading bin (deg); the paper's
+    bin_deg: float = 30.0        # (a recording's own grid is used when these are the defaults)
 
     def __post_init__(self):
         if self.n_train is None:
@@ -79,8 +82,10 @@ class DatasetConfig:
         from egoloc.workspace import SIM_VERSION, frames
         source = (f"rec{frames.open_recording(self.workspace).fingerprint[:12]}"
                   if frames.is_recording(self.workspace) else f"sim{SIM_VERSION}")
+        grid = ("" if (self.cell_m, self.bin_deg) == (2.0, 30.0) else
+                f"-cell{self.cell_m:g}-bin{self.bin_deg:g}")
         return (f"{self.classes}-train{self.n_train}-test{self.n_test}-seed{self.seed}"
-                f"-noise{self.noise_level:g}-{source}.npz")
+                f"-noise{self.noise_level:g}{grid}-{source}.npz")
 
 
 @dataclass
@@ -107,12 +112,21 @@ class DatasetError(ArtifactError):
     """A dataset file that is truncated, damaged, foreign, or of another format version."""
 
 
-def make_places(ws, kind, train_poses, seed):
-    """The place partition of a dataset: the grid, or KMeans fitted on the train poses."""
+def make_places(ws, kind, train_poses, seed, cell_m=None, bin_deg=None):
+    """The place partition of a dataset: the grid of ``cell_m`` x ``bin_deg`` (None: the
+    workspace's), or KMeans fitted on the train poses with as many classes."""
     from egoloc.places import GridPlaces, KMeansPlaces
+    grid = GridPlaces(ws, cell_m, bin_deg)
     if kind == "grid":
-        return GridPlaces(ws)
-    return KMeansPlaces(seed=seed).fit(train_poses, ws)
+        return grid
+    return KMeansPlaces(grid.n_classes, seed=seed).fit(train_poses, ws)
+
+
+def place_grid(config):
+    """(cell m, bin deg) of a config's places; (None, None), the workspace's own grid, for
+    the defaults."""
+    grid = (config.cell_m, config.bin_deg)
+    return (None, None) if grid == (2.0, 30.0) else grid
 
 
 def _pack(maps):
@@ -164,16 +178,37 @@ def perceive(ws, poses, noise, rng):
 
 
 BLOCK = 500   # views per noise stream: block b of split i draws from rng([seed, i, 2, b])
+JOB_BLOCKS = 20   # blocks per job when a runner spreads a dataset over workers
 
 
-def build(config, progress=True):
-    """Generate a dataset in memory (a recording's: ``build_recorded``)."""
+@functools.lru_cache(maxsize=2)
+def _preset(name):
     from egoloc import workspace
+    return workspace.load(name)
+
+
+def block_job(workspace, noise_level, seed, split, first_block, poses):
+    """The packed EgoMaps (``_pack``) of ``poses``, blocks first_block, first_block + 1, ...
+    of split ``split``, each perceived through its own noise stream: a job of ``build``."""
     from egoloc.workspace import SegmentationNoise
+    ws, noise = _preset(workspace), SegmentationNoise(noise_level)
+    maps = []
+    for b, a in enumerate(range(0, len(poses), BLOCK)):
+        maps += perceive(ws, poses[a:a + BLOCK], noise,
+                         np.random.default_rng([seed, split, 2, first_block + b]))
+    return _pack(maps)
+
+
+def build(config, progress=True, runner=None):
+    """Generate a dataset in memory (a recording's: ``build_recorded``); the blocks of views
+    are jobs of ``runner`` (an ``egoloc.jobs.Runner``; None: in this process)."""
+    from egoloc import workspace
+    from egoloc.jobs import Runner
     ws = workspace.load(config.workspace)
     if isinstance(ws, workspace.RecordedWorkspace):
         return build_recorded(config, ws, progress)
-    noise = SegmentationNoise(config.noise_level)
+    runner = runner or Runner(1)
+    per_job = BLOCK * (1 if runner.in_process else JOB_BLOCKS)
     splits = {}
     train_poses = None
     for i, (name, n) in enumerate(zip(SPLITS, (config.n_train, config.n_test))):
@@ -181,7 +216,7 @@ def build(config, progress=True):
         poses = ws.sample_free_poses(n, rng)
         train_poses = poses if train_poses is None else train_poses
         splits[name] = poses
-    places = make_places(ws, config.classes, train_poses, config.seed)
+    places = make_places(ws, config.classes, train_poses, config.seed, *place_grid(config))
     out = {}
     for i, name in enumerate(SPLITS):
         poses = splits[name]
@@ -192,14 +227,11 @@ def build(config, progress=True):
             bad = np.nonzero(y < 0)[0]
             poses[bad] = ws.sample_free_poses(len(bad), rng)
             y[bad] = places.classify(poses[bad])
-        maps = []
-        bar = tqdm(total=len(poses), desc=f"{config.workspace} {name}", disable=not progress,
-                   unit="view")
-        for b, a in enumerate(range(0, len(poses), BLOCK)):
-            maps += perceive(ws, poses[a:a + BLOCK], noise,
-                             np.random.default_rng([config.seed, i, 2, b]))
-            bar.update(min(BLOCK, len(poses) - a))
-        bar.close()
+        jobs = [(config.workspace, config.noise_level, config.seed, i, a // BLOCK,
+                 poses[a:a + per_job]) for a in range(0, len(poses), per_job)]
+        packed = runner.map(block_job, jobs, desc=f"{config.workspace} {name}",
+                            progress=progress, size=lambda job: len(job[-1]), unit="view")
+        maps = [m for p in packed for m in _unpack(**p)]
         out[name] = Split(poses, y, maps)
     return Dataset(config, places, out["train"], out["test"])
 
@@ -215,7 +247,8 @@ def build_recorded(config, ws, progress=True):
     for i, (mask, n) in enumerate(zip((~test, test), (config.n_train, config.n_test))):
         idx = np.nonzero(mask)[0]
         chosen.append(idx[np.random.default_rng([config.seed, i]).permutation(len(idx))[:n]])
-    places = make_places(ws, config.classes, ws.poses[chosen[0]], config.seed)
+    places = make_places(ws, config.classes, ws.poses[chosen[0]], config.seed,
+                         *place_grid(config))
     out = {}
     for name, idx in zip(SPLITS, chosen):
         poses = ws.poses[idx]
@@ -259,14 +292,16 @@ def load(path, ws=None, expect=None):
     from egoloc.workspace.world import SIM_VERSION
     rebuild = "delete it, and the next run rebuilds it"
     want = {"sim_version": SIM_VERSION}
-    if expect is not None:
-        want["dataset"] = asdict(expect)
     try:
         files, meta = read_npz(path, "dataset", FORMAT_VERSION, rebuild, want)
     except ArtifactError as e:
         raise DatasetError(str(e)) from None
     try:
-        config = DatasetConfig(**meta["config"]["dataset"])
+        config = DatasetConfig(**meta["config"]["dataset"])   # absent fields: defaults
+        if expect is not None and config != expect:
+            differ = [f"{k}={v!r}, not {asdict(expect)[k]!r}" for k, v in asdict(config).items()
+                      if asdict(expect)[k] != v]
+            raise DatasetError(f"{path} was made with {'; '.join(differ)}; {rebuild}")
         places_desc = meta["config"]["places"]
         splits = {}
         for name in SPLITS:
@@ -281,10 +316,12 @@ def load(path, ws=None, expect=None):
             places.centroids_ = np.asarray(places_desc["centroids"])
         else:
             places = make_places(ws or workspace.load(config.workspace), "grid", None,
-                                 config.seed)
+                                 config.seed, *place_grid(config))
         for name, split in splits.items():
             if len(split.y) and (split.y.min() < 0 or split.y.max() >= places.n_classes):
                 raise ValueError(f"{name} class ids outside 0..{places.n_classes - 1}")
+    except DatasetError:
+        raise
     except (KeyError, ValueError, TypeError) as e:
         raise DatasetError(f"{path} is damaged or foreign ({e}); {rebuild}") from None
     return Dataset(config, places, splits["train"], splits["test"], meta["checksum"])
@@ -295,23 +332,24 @@ def path_for(config, root="data"):
     return os.path.join(root, key(config.workspace), config.filename)
 
 
-def get(config, root="data", progress=True):
-    """The dataset for ``config``: loaded from ``data/`` when present, else built and saved."""
+def get(config, root="data", progress=True, runner=None):
+    """The dataset for ``config``: loaded from ``data/`` when present, else built (blocks on
+    ``runner``) and saved."""
     path = path_for(config, root)
     if os.path.exists(path):
         return load(path, expect=config)
-    ds = build(config, progress=progress)
+    ds = build(config, progress=progress, runner=runner)
     save(ds, path)
     return ds
 
 
-def main(config, root="data"):
+def main(config, root="data", runner=None):
     """``egoloc dataset``: get the dataset; one line on what was reused or written."""
     from egoloc import workspace
     workspace.load(config.workspace)            # an unknown name fails before any work
     path = path_for(config, root)
     reused = os.path.exists(path)
-    ds = get(config, root=root)
+    ds = get(config, root=root, runner=runner)
     nodes = np.mean([m.n_nodes for m in ds.train.maps])
     return (f"{'reused' if reused else 'wrote'} {path}: {len(ds.train)} train / {len(ds.test)} "
             f"test views, {ds.places.n_classes} {config.classes} classes, {nodes:.1f} nodes "

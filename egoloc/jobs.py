@@ -47,6 +47,12 @@ def set_threads(numba_threads):
     set_num_threads(max(1, min(numba_threads, numba_config.NUMBA_NUM_THREADS)))
 
 
+def _ignore_interrupts():
+    """Local workers leave Ctrl-C to the parent, which stops them (no tracebacks of theirs)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _call(fn, args, numba_threads):
     """A job as a worker runs it: threads set, then fn(*args)."""
     set_threads(numba_threads)
@@ -58,9 +64,12 @@ class JobError(RuntimeError):
 
 
 class Runner:
-    """Runs lists of jobs on one backend (see the module); ``map`` keeps their order."""
+    """Runs lists of jobs on one backend (see the module); ``map`` keeps their order. Local
+    workers are started at the first ``map`` and kept for the next ones until ``close`` (or
+    the end of the ``with`` block, or of the program)."""
 
     def __init__(self, jobs=None, scheduler=None):
+        self._pool = None
         self.scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
         if jobs is not None and not 1 <= int(jobs) <= MAX_JOBS:
             raise ValueError(f"--jobs must be an integer in 1..{MAX_JOBS}, got {jobs}")
@@ -72,6 +81,22 @@ class Runner:
                 raise ValueError("a Dask scheduler needs Dask's distributed engine: "
                                  "pip install 'egoloc[dask]'") from None
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self, kill=False):
+        """Stop the local worker processes, if any were started (``kill``: at once, without
+        waiting for the jobs they run)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            if kill:
+                for process in list(getattr(pool, "_processes", {}).values()):
+                    process.terminate()
+            pool.shutdown(wait=not kill, cancel_futures=True)
+
     def __repr__(self):
         return (f"Runner(dask {self.scheduler})" if self.scheduler else
                 f"Runner(local, {self.jobs} job{'s' if self.jobs > 1 else ''})")
@@ -80,12 +105,15 @@ class Runner:
     def in_process(self):
         return not self.scheduler and self.jobs == 1
 
-    def map(self, fn, jobs, desc=None, name=None, progress=True):
-        """[fn(*job) for job in jobs], run on the backend; ``name(job)`` (default: the job's
-        index) names a job in progress bars and errors."""
+    def map(self, fn, jobs, desc=None, name=None, progress=True, size=None, unit="job"):
+        """[fn(*job) for job in jobs], run on the backend; ``name(job)`` names a job in errors
+        (beside its index), ``size(job)`` is what it adds to the progress bar (in ``unit``s;
+        default 1)."""
         jobs = [tuple(j) for j in jobs]
         name = name or (lambda job: "")
-        bar = tqdm(total=len(jobs), desc=desc, disable=not progress or not jobs)
+        sizes = [size(j) if size else 1 for j in jobs]
+        bar = tqdm(total=sum(sizes), desc=desc, unit=unit, disable=not progress or not jobs)
+        bar.sizes = sizes
         try:
             if self.scheduler:
                 return self._dask(fn, jobs, name, bar)
@@ -100,46 +128,49 @@ class Runner:
         before = torch.get_num_threads()
         try:
             out = []
-            for job in jobs:
+            for job, n in zip(jobs, bar.sizes):
                 out.append(_call(fn, job, cores()))
-                bar.update()
+                bar.update(n)
             return out
         finally:
             torch.set_num_threads(before)
 
     def _local(self, fn, jobs, name, bar):
         import multiprocessing as mp
-        workers = min(self.jobs, len(jobs))
-        threads = max(1, cores() // workers)
+        import weakref
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.jobs, mp_context=mp.get_context("spawn"),
+                                             initializer=_ignore_interrupts)
+            weakref.finalize(self, self._pool.shutdown, cancel_futures=True)
+        threads = max(1, cores() // self.jobs)
+        futures = {self._pool.submit(_call, fn, job, threads): i for i, job in enumerate(jobs)}
         out = [None] * len(jobs)
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_call, fn, job, threads): i for i, job in enumerate(jobs)}
-            try:
-                for f in as_completed(futures):
-                    out[futures[f]] = f.result()
-                    bar.update()
-            except BrokenProcessPool:
-                lost = [i for f, i in futures.items() if not f.done() or f.exception()]
-                first = lost[0] if lost else 0
-                raise JobError(f"a worker process died while running job {first} "
-                               f"{name(jobs[first])}".rstrip() + f" ({len(lost)} job(s) lost); "
-                               "nothing was written") from None
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
+        try:
+            for f in as_completed(futures):
+                out[futures[f]] = f.result()
+                bar.update(bar.sizes[futures[f]])
+        except BrokenProcessPool:
+            lost = [i for f, i in futures.items() if not f.done() or f.exception()]
+            first = min(lost) if lost else 0
+            self._pool = None                   # a broken pool takes no more jobs
+            raise JobError(f"a worker process died while running job {first} "
+                           f"{name(jobs[first])}".rstrip() + f" ({len(lost)} job(s) lost); "
+                           "nothing was written") from None
+        except BaseException:                   # Ctrl-C, or a job's own error
+            self.close(kill=True)
+            raise
         return out
 
     def _dask(self, fn, jobs, name, bar):
         from distributed import Client, KilledWorker, as_completed as dask_completed
-        with Client(self.scheduler, set_as_default=False) as client:
+        with Client(self.scheduler) as client:
             futures = [client.submit(_call, fn, job, 1, pure=False) for job in jobs]
             index = {f.key: i for i, f in enumerate(futures)}
             out = [None] * len(jobs)
             try:
                 for f in dask_completed(futures):
                     out[index[f.key]] = f.result()
-                    bar.update()
+                    bar.update(bar.sizes[index[f.key]])
             except KilledWorker:
                 lost = [index[f.key] for f in futures if f.status != "finished"]
                 first = lost[0] if lost else 0

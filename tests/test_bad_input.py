@@ -102,7 +102,7 @@ def test_foreign_and_malformed_datasets_are_refused(work, capsys):
     target = dataset.path_for(cfg806, root)
     shutil.copy(dataset.path_for(cfg801, root), target)
     argv = ["train", "ws806", *SMALL, "--runs", str(work / "runs2"), "--root", root]
-    one_line(*run_cli(capsys, argv), target, "'workspace': 'ws801'")
+    one_line(*run_cli(capsys, argv), target, "workspace='ws801', not 'ws806'")
     assert not os.path.exists(work / "runs2" / "ws806-gcn" / "model.npz")
     arrays, meta = read_npz(dataset.path_for(cfg801, root), "dataset", 2, "x")
     arrays["train_node_ptr"][5] += 10_000

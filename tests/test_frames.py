@@ -237,7 +237,7 @@ def test_the_commands_run_a_recording_end_to_end(tmp_path, monkeypatch, capsys):
     all three modes) -> episode, on a 1 m lattice of ws806, in a scratch folder."""
     monkeypatch.chdir(tmp_path)
     assert main(["export", "ws806", "--out", "rec", "--lattice", "1", "--noise", "1"]) == 0
-    assert main(["reproduce", "--quick", "--workers", "1", "--workspaces", "rec",
+    assert main(["reproduce", "--quick", "--jobs", "1", "--workspaces", "rec",
                  "--out", "t1"]) == 0
     metrics = json.loads((tmp_path / "t1" / "metrics.json").read_text())["top1"]
     for clf in ("gcn", "histogram"):

@@ -1,5 +1,5 @@
-"""What every experiment shares: the robot factory, the random streams, atomic output files,
-worker set-up and the statistics of the reports."""
+"""What every experiment shares: the robot factory, the random streams, atomic output files
+and the statistics of the reports."""
 from __future__ import annotations
 
 import math
@@ -48,7 +48,8 @@ def planner_path(table1_dir, ws_name, clf_name):
 def claim_output(out, config, force=False, ignore=()):
     """Make sure folder ``out`` may take the results of ``config`` (a dataclass): it must be
     writable, and results already there must have been made with the same settings (fields in
-    ``ignore`` aside) unless ``force``. Checked before any work starts."""
+    ``ignore`` aside; a field the saved settings lack counts as its default) unless ``force``.
+    Checked before any work starts."""
     import json
     from dataclasses import asdict
     from egoloc.fileio import ArtifactError, check_output_dir
@@ -56,7 +57,9 @@ def claim_output(out, config, force=False, ignore=()):
     path = os.path.join(out, "config.json")
     if force or not os.path.exists(path):
         return
+    from dataclasses import fields
     new = json.loads(json.dumps(asdict(config)))
+    defaults = json.loads(json.dumps({f.name: f.default for f in fields(config)}, default=str))
     try:
         with open(path) as f:
             old = json.load(f)
@@ -64,8 +67,8 @@ def claim_output(out, config, force=False, ignore=()):
         old = None
     if not isinstance(old, dict):
         raise ArtifactError(f"{path} is damaged; pass --force to replace the results in {out}")
-    differ = [k for k in sorted(set(old) | set(new))
-              if k not in ignore and old.get(k) != new.get(k)]
+    differ = [k for k in sorted(set(old) | set(new))      # a field added since: its default
+              if k not in ignore and old.get(k, defaults.get(k)) != new.get(k)]
     if differ:
         shown = ", ".join(f"{k}={old.get(k)!r} (now {new.get(k)!r})" for k in differ[:3])
         raise ArtifactError(f"{out} holds results made with other settings: {shown}; pass "
@@ -90,10 +93,12 @@ def load_planner(table1_dir, ws_name, clf_name, clf):
 
 
 def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=0,
-               runs_root="runs/train", planner=None, unstick=False):
-    """The robot every experiment runs: preset ``ws_name`` with grid places, the classifier
-    trained under ``runs_root`` (FileNotFoundError names the command that trains it), an RRPF
-    of ``n_particles``, the default segmentation noise, and ``planner`` (a fresh NNQPlanner
+               runs_root="runs/train", planner=None, unstick=False, noise_level=1.0,
+               cell_m=None, bin_deg=None):
+    """The robot every experiment runs: preset ``ws_name`` with grid places (``cell_m`` x
+    ``bin_deg``; None: the paper's), the classifier trained under ``runs_root``
+    (FileNotFoundError names the command that trains it), an RRPF of ``n_particles``,
+    segmentation noise of ``noise_level``, and ``planner`` (a fresh NNQPlanner
     over ``actions`` when None). A recording (``ws_name`` its folder) gets no noise: its frames
     already are perceived."""
     from egoloc import classifiers, workspace
@@ -103,21 +108,14 @@ def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=
     from egoloc.rrpf import RRPF
     from egoloc.workspace import SegmentationNoise
     ws = workspace.load(ws_name)
-    places = GridPlaces(ws)
+    places = GridPlaces(ws, cell_m, bin_deg)
     clf = classifiers.load(ws_name, clf_name, root=runs_root)
     if planner is None:
         planner = NNQPlanner(len(actions), places.n_classes, seed=seed)
     return Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
-                 None if isinstance(ws, workspace.RecordedWorkspace) else SegmentationNoise(),
+                 None if isinstance(ws, workspace.RecordedWorkspace) else
+                 SegmentationNoise(noise_level),
                  actions, n_cycles, unstick=unstick)
-
-
-def init_worker():
-    """Spawned worker processes: one torch and one Numba thread each."""
-    import torch
-    from numba import config as numba_config, set_num_threads
-    torch.set_num_threads(1)
-    set_num_threads(1) if numba_config.NUMBA_NUM_THREADS > 1 else None
 
 
 def wilson(k, n, z=1.96):

@@ -26,29 +26,39 @@ class CurveConfig:
     seed: int = 0
 
 
-def run(config=CurveConfig(), out="runs/learning_curve", data_root="data", progress=True):
-    """Train every classifier (the GCN at every width) on growing prefixes of one training
-    stream and score it on the stream's held-out tail; write curve.json, curve.md, curve.png."""
-    rows = []
+def _stream(config, ws):
+    """The one dataset of a workspace: max(sizes) training views, then n_val more."""
+    return dataset.DatasetConfig(ws, max(config.sizes) + config.n_val, 1, config.seed)
+
+
+def _point_job(config, ws, n, clf_name, width, data_root):
+    """One point of a curve: the classifier fit on the first n views of the stream, scored on
+    its held-out tail."""
+    big = dataset.get(_stream(config, ws), root=data_root, progress=False)
     top = max(config.sizes)
+    cfg = replace(TrainConfig(ws, clf_name, n_train=n), seed=config.seed,
+                  hidden=width or TrainConfig.hidden)
+    clf = classifiers.fit(clf_name, big.train.maps[:n], big.train.y[:n], big.places.n_classes,
+                          cfg.seed, False, **cfg.gcn_params())
+    acc = topk_accuracy(clf.scores_batch(big.train.maps[top:]), big.train.y[top:])
+    return {"workspace": ws, "classifier": clf_name, "width": width, "n_train": n,
+            "n_classes": big.places.n_classes, "val_top1": acc[1], "val_top5": acc[5]}
+
+
+def run(config=CurveConfig(), out="runs/learning_curve", data_root="data", progress=True,
+        runner=None):
+    """Train every classifier (the GCN at every width) on growing prefixes of one training
+    stream and score it on the stream's held-out tail, each point a job of ``runner``
+    (``egoloc.jobs.Runner``, default: every core); write curve.json, curve.md, curve.png."""
+    from egoloc.jobs import Runner
+    runner = runner or Runner()
     for ws in config.workspaces:
-        big = dataset.get(dataset.DatasetConfig(ws, top + config.n_val, 1, config.seed),
-                          root=data_root, progress=progress)
-        val_maps, val_y = big.train.maps[top:], big.train.y[top:]
-        for n in config.sizes:
-            for clf_name in CLASSIFIERS:
-                for width in config.widths if clf_name == "gcn" else (None,):
-                    cfg = replace(TrainConfig(ws, clf_name, n_train=n), seed=config.seed,
-                                  hidden=width or TrainConfig.hidden)
-                    clf = classifiers.fit(clf_name, big.train.maps[:n], big.train.y[:n],
-                                          big.places.n_classes, cfg.seed, False,
-                                          **cfg.gcn_params())
-                    acc = topk_accuracy(clf.scores_batch(val_maps), val_y)
-                    rows.append({"workspace": ws, "classifier": clf_name, "width": width,
-                                 "n_train": n, "n_classes": big.places.n_classes,
-                                 "val_top1": acc[1], "val_top5": acc[5]})
-                    if progress:
-                        print(rows[-1], flush=True)
+        dataset.get(_stream(config, ws), root=data_root, progress=progress, runner=runner)
+    points = [(config, ws, n, clf, width, data_root) for ws in config.workspaces
+              for n in config.sizes for clf in CLASSIFIERS
+              for width in (config.widths if clf == "gcn" else (None,))]
+    rows = runner.map(_point_job, points, desc="learning curve", progress=progress,
+                      name=lambda j: f"({j[1]}, {j[2]}, {j[3]} {j[4] or ''})")
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "curve.json"), rows)
     write_text(os.path.join(out, "curve.md"), curve_markdown(rows, config))

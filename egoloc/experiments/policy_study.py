@@ -19,17 +19,14 @@ second-best Q of each decision (how sure the planner is of its choice).
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import TABLE1_ACTIONS
-from egoloc.experiments.common import (init_worker, load_planner, make_robot, mcnemar_p,
+from egoloc.experiments.common import (load_planner, make_robot, mcnemar_p,
                                        claim_output, planner_path, results_version, start_poses,
                                        stream, wilson)
 from egoloc.fileio import write_json, write_text
@@ -46,10 +43,9 @@ class StudyConfig:
     m_values: tuple = (4, 16)          # state words of retrained planners (Table 1: 8)
     cap_values: tuple = (64,)          # posting caps of retrained planners (Table 1: 16)
     seed: int = 0                      # Table 1's seed: same training stream and particles
-    workers: int = 2
 
     def __post_init__(self):
-        for name in ("n_val_episodes", "n_train_episodes", "workers"):
+        for name in ("n_val_episodes", "n_train_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -195,9 +191,11 @@ def write_reports(results, cfg, out, version=None):
 
 
 def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/table1",
-        force=False):
-    """Every (classifier, policy) job in spawned workers; writes results.json and study.md and
-    returns study.md's text. Needs the planners of a Table 1 run in ``table1_dir``."""
+        force=False, runner=None):
+    """Every (classifier, policy) job on ``runner`` (``egoloc.jobs.Runner``, default: every
+    core); writes results.json and study.md and returns study.md's text. Needs the planners
+    of a Table 1 run in ``table1_dir``."""
+    from egoloc.jobs import Runner
     from egoloc import classifiers, workspace
     workspace.load(cfg.workspace)              # an unknown name fails before any work
     for clf in cfg.classifiers:            # every input verified before any work starts
@@ -213,8 +211,7 @@ def run(cfg=StudyConfig(), out=None, runs_root="runs/train", table1_dir="runs/ta
     claim_output(out, cfg, force, ignore=("workers",))
     jobs = [(clf, p) for clf in cfg.classifiers for p in policies(cfg)]
     jobs.sort(key=lambda j: not (j[1] == "blind" or j[1][0] in RETRAINED))  # retraining first
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=init_worker) as pool:
-        futs = [pool.submit(_job, cfg, clf, p, runs_root, table1_dir, t1) for clf, p in jobs]
-        results = [f.result() for f in tqdm(futs, desc=f"policy study {cfg.workspace}")]
+    results = (runner or Runner()).map(
+        _job, [(cfg, clf, p, runs_root, table1_dir, t1) for clf, p in jobs],
+        desc=f"policy study {cfg.workspace}", name=lambda j: f"({j[1]}, {j[2]})")
     return write_reports(results, cfg, out)

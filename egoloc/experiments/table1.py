@@ -3,24 +3,21 @@ five workspaces), written to ``runs/table1/``.
 
 Per workspace: dataset -> both classifiers -> planner training episodes (active, learning)
 -> test episodes in every mode from the same seeded start poses and noise streams.
-Jobs run in spawned worker processes (OpenMP is not fork-safe with Numba and torch loaded).
+Jobs run on an ``egoloc.jobs.Runner``: spawned local workers or a Dask cluster.
 """
 from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
-from tqdm import tqdm
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import MODES, TABLE1_ACTIONS
-from egoloc.experiments.common import (WITHIN_DEG, WITHIN_M, claim_output, init_worker,
+from egoloc.experiments.common import (WITHIN_DEG, WITHIN_M, claim_output,
                                        load_planner, make_robot, mcnemar_p, planner_path,
                                        planner_provenance, pose_error_stats, results_version,
                                        start_poses, stream, wilson)
@@ -50,11 +47,13 @@ class Table1Config:
     n_particles: int = 10_000
     n_cycles: int = 4
     seed: int = 0
-    workers: int = 2
+    noise_level: float = 1.0           # segmentation noise of the datasets and the episodes
+    cell_m: float = 2.0                # the place grid: cell size (m) x heading bin (deg)
+    bin_deg: float = 30.0
 
     def __post_init__(self):
         for name in ("n_train_views", "n_test_views", "n_test_episodes", "n_particles",
-                     "n_cycles", "workers"):
+                     "n_cycles"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if len(set(self.workspaces)) != len(self.workspaces):
@@ -75,22 +74,37 @@ class Table1Config:
         try:
             with open(path) as f:
                 saved = json.load(f)
+            saved.pop("workers", None)         # runs before egoloc.jobs recorded it
             return cls(**{k: tuple(v) if k in tuples else v for k, v in saved.items()})
         except (ValueError, TypeError, AttributeError) as e:
             raise ArtifactError(f"{path} is damaged or not a Table 1 config "
                                 f"({type(e).__name__}); rerun `make reproduce`") from None
 
 
-def _classifier_job(cfg, ws_name, data_root, runs_root, force=False):
-    """Dataset and both classifiers of one workspace; returns their metrics."""
+def _train_config(cfg, ws_name, clf_name):
+    from egoloc.experiments.train import TrainConfig
+    return TrainConfig(ws_name, clf_name, n_train=cfg.n_train_views, n_test=cfg.n_test_views,
+                       seed=cfg.seed, noise_level=cfg.noise_level, cell_m=cfg.cell_m,
+                       bin_deg=cfg.bin_deg)
+
+
+def robot_of(cfg, ws_name, clf_name, runs_root):
+    """The robot of a Table 1 run: its particles, cycles, seed, noise and place grid."""
+    from egoloc.dataset import place_grid
+    cell_m, bin_deg = place_grid(cfg)
+    return make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
+                      cfg.seed, runs_root, noise_level=cfg.noise_level, cell_m=cell_m,
+                      bin_deg=bin_deg)
+
+
+def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, force=False):
+    """Train one classifier of one workspace (its dataset is built); returns its metrics. A
+    classifier already trained with exactly these settings is reused unless ``force``."""
     from egoloc.experiments import train
-    out = []
-    for clf in cfg.classifiers:
-        tcfg = train.TrainConfig(ws_name, clf, n_train=cfg.n_train_views,
-                                 n_test=cfg.n_test_views, seed=cfg.seed)
-        out.append(train.run(tcfg, root=runs_root, data_root=data_root, progress=False,
-                             force=force))
-    return out
+    tcfg = _train_config(cfg, ws_name, clf_name)
+    if not force and (saved := train.finished(tcfg, runs_root)) is not None:
+        return saved
+    return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force)
 
 
 def test_episode(ws, cfg, index):
@@ -100,39 +114,47 @@ def test_episode(ws, cfg, index):
     return start, stream(cfg.seed, "test_episode", index)
 
 
-def _episode_job(cfg, ws_name, clf_name, data_root, runs_root, out):
-    """Train the planner of one (workspace, classifier), save it, then test every mode."""
-    robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
-                       cfg.seed, runs_root)
-    ws, planner = robot.ws, robot.planner
+TEST_BLOCK = 250   # test episodes per job
+
+
+def _planner_job(cfg, ws_name, clf_name, runs_root, out):
+    """Train the planner of one (workspace, classifier) and save it; returns (its record, its
+    seconds)."""
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
     t0 = time.perf_counter()
-    train_starts = start_poses(ws, cfg.n_train_episodes, cfg.seed, "train_starts")
-    train_success = []
-    for i, pose in enumerate(train_starts):
-        res = robot.episode(pose, "active", stream(cfg.seed, "train_episode", i),
-                            episode_index=i, learn=True)
-        train_success.append(res.success)
-    train_s = time.perf_counter() - t0
-    planner.save(planner_path(out, ws_name, clf_name), planner_provenance(ws_name, robot.classifier))
+    train_starts = start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, "train_starts")
+    success = [robot.episode(pose, "active", stream(cfg.seed, "train_episode", i),
+                             episode_index=i, learn=True).success
+               for i, pose in enumerate(train_starts)]
+    robot.planner.save(planner_path(out, ws_name, clf_name),
+                       planner_provenance(ws_name, robot.classifier))
+    curve = [float(np.mean(success[i:i + 1000])) for i in range(0, len(success), 1000)]
+    return ({"workspace": ws_name, "classifier": clf_name,
+             "planner_items": robot.planner.n_items, "train_success_per_1000": curve},
+            {"workspace": ws_name, "classifier": clf_name,
+             "train_seconds": time.perf_counter() - t0})
+
+
+def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
+    """Test episodes first..last-1 of one (workspace, classifier, mode), with the saved
+    planner; returns their rows."""
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    if mode == "active":
+        robot.planner = load_planner(out, ws_name, clf_name, robot.classifier)
     rows = []
-    for mode in cfg.modes:
-        for i in range(cfg.n_test_episodes):
-            pose, rng = test_episode(ws, cfg, i)
-            res = robot.episode(pose, mode, rng)
-            end = res.cycles[-1]
-            rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
-                         "episode": i, "success": int(res.success), "top1": end.top1,
-                         "true_class": end.true_class,
-                         "position_error_m": round(end.position_error, 4),
-                         "heading_error_deg": round(end.heading_error, 3),
-                         "start_x": round(float(pose[0]), 4), "start_y": round(float(pose[1]), 4),
-                         "start_theta": round(float(pose[2]), 5),
-                         "actions": " ".join(str(c.action) for c in res.cycles[:-1])})
-    n = len(train_success)
-    curve = [float(np.mean(train_success[i:i + 1000])) for i in range(0, n, 1000)]
-    return rows, {"workspace": ws_name, "classifier": clf_name, "train_seconds": train_s,
-                  "planner_items": planner.n_items, "train_success_per_1000": curve,
-                  "test_seconds": time.perf_counter() - t0 - train_s}
+    for i in range(first, last):
+        pose, rng = test_episode(robot.ws, cfg, i)
+        res = robot.episode(pose, mode, rng)
+        end = res.cycles[-1]
+        rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
+                     "episode": i, "success": int(res.success), "top1": end.top1,
+                     "true_class": end.true_class,
+                     "position_error_m": round(end.position_error, 4),
+                     "heading_error_deg": round(end.heading_error, 3),
+                     "start_x": round(float(pose[0]), 4), "start_y": round(float(pose[1]), 4),
+                     "start_theta": round(float(pose[2]), 5),
+                     "actions": " ".join(str(c.action) for c in res.cycles[:-1])})
+    return rows
 
 
 def summarise(rows):
@@ -234,15 +256,19 @@ def load_rows(path):
         return list(csv.DictReader(f))
 
 
-def write_outputs(rows, extra, config, out, wall_s, version=None):
+def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, runner=None):
+    """episodes.csv, config.json, metrics.json (results only), timing.json (seconds and what
+    ran the jobs) and table1.md; returns the metrics."""
     os.makedirs(out, exist_ok=True)
     write_csv(os.path.join(out, "episodes.csv"), rows)
     metrics = summarise(rows)
     tests = paired_tests(rows)
     write_json(os.path.join(out, "config.json"), asdict(config))
     write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "active_vs_passive": tests,
-                                                   "jobs": extra, "wall_seconds": wall_s,
+                                                   "jobs": extra,
                                                    "version": version or results_version()})
+    write_json(os.path.join(out, "timing.json"), {"wall_seconds": wall_s, "runner": runner,
+                                                  "jobs": timing or {}})
     n = config.n_test_episodes
     text = (f"# Table 1: top-1 localization accuracy (%)\n\n"
             f"Ours: {n} test episodes per cell, 95 % Wilson intervals in brackets; the paper's "
@@ -261,62 +287,94 @@ def write_outputs(rows, extra, config, out, wall_s, version=None):
     return metrics
 
 
+SECONDS = ("train_seconds", "test_seconds")
+
+
 def rebuild(out="runs/table1"):
-    """Rewrite metrics.json and table1.md of a finished run from its own files (config.json,
-    episodes.csv and the job records in metrics.json); returns the metrics."""
+    """Rewrite metrics.json, timing.json and table1.md of a finished run from its own files
+    (config.json, episodes.csv, the job records in metrics.json and timing.json; a run made
+    before timing.json kept its seconds in metrics.json); returns the metrics."""
     from egoloc.fileio import ArtifactError
     cfg = Table1Config.load(os.path.join(out, "config.json"))
     try:
         with open(os.path.join(out, "metrics.json")) as f:
             old = json.load(f)
-        jobs, wall = old["jobs"], old["wall_seconds"]
+        jobs = old["jobs"]
+        if os.path.exists(os.path.join(out, "timing.json")):
+            with open(os.path.join(out, "timing.json")) as f:
+                timing = json.load(f)
+        else:
+            timing = {"wall_seconds": old["wall_seconds"], "runner": None, "jobs": {
+                part: [{k: j.pop(k) for k in ("workspace", "classifier", *SECONDS) if k in j}
+                       for j in records] for part, records in jobs.items()}}
+            for part, records in jobs.items():
+                for j, t in zip(records, timing["jobs"][part]):
+                    j.update(workspace=t["workspace"], classifier=t["classifier"])
     except (ValueError, KeyError, TypeError) as e:
         raise ArtifactError(f"{out}/metrics.json is damaged or not Table 1's "
                             f"({type(e).__name__}); rerun `make reproduce`") from None
-    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), jobs, cfg, out, wall,
-                         old.get("version"))
+    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), jobs, cfg, out,
+                         timing["wall_seconds"], old.get("version"), timing["jobs"],
+                         timing["runner"])
 
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
-        force=False):
+        force=False, runner=None):
     """The whole experiment; returns the metrics and writes runs/table1/. Every output folder
-    is checked first: one holding results of other settings is refused unless ``force``."""
-    from egoloc import classifiers, workspace
-    from egoloc.experiments.train import TrainConfig
+    is checked first: one holding results of other settings is refused unless ``force``.
+    Rounds of jobs on ``runner`` (``egoloc.jobs.Runner``, default: every core): the blocks of
+    each workspace's dataset; one classifier, then one planner, per (workspace, classifier);
+    then blocks of TEST_BLOCK test episodes per (workspace, classifier, mode). metrics.json holds results only (the
+    same whatever ran them); the seconds go to timing.json."""
+    from egoloc import classifiers, dataset, workspace
+    from egoloc.jobs import Runner
+    runner = runner or Runner()
     for ws in config.workspaces:               # unknown names fail before any work
         workspace.load(ws)
-    claim_output(out, config, force, ignore=("workers",))
+    claim_output(out, config, force, ignore=("workers",))   # runs before egoloc.jobs had it
     for ws in config.workspaces:
         for clf in config.classifiers:
             claim_output(classifiers.run_dir(ws, clf, root=runs_root),
-                         TrainConfig(ws, clf, n_train=config.n_train_views,
-                                     n_test=config.n_test_views, seed=config.seed), force)
+                         _train_config(config, ws, clf), force)
     t0 = time.perf_counter()
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(config.workers, mp_context=ctx, initializer=init_worker) as pool:
-        futs = [pool.submit(_classifier_job, config, ws, data_root, runs_root, force)
-                for ws in config.workspaces]
-        clf_metrics = [m for f in tqdm(futs, desc="datasets + classifiers") for m in f.result()]
-        futs = [pool.submit(_episode_job, config, ws, clf, data_root, runs_root, out)
-                for ws in config.workspaces for clf in config.classifiers]
-        rows, extra = [], []
-        for f in tqdm(futs, desc="planner training + test episodes"):
-            r, e = f.result()
-            rows += r
-            extra.append(e)
-    extra = {"classifiers": clf_metrics, "episodes": extra}
-    return write_outputs(rows, extra, config, out, time.perf_counter() - t0)
+    for ws in config.workspaces:
+        dataset.get(_train_config(config, ws, config.classifiers[0]).dataset_config(),
+                    root=data_root, runner=runner)
+    pairs = [(ws, clf) for ws in config.workspaces for clf in config.classifiers]
+    named = lambda job: f"({job[1]}, {job[2]})"
+    clf_metrics = runner.map(_classifier_job, [(config, ws, clf, data_root, runs_root, force)
+                                               for ws, clf in pairs],
+                             desc="classifiers", name=named)
+    planners = runner.map(_planner_job, [(config, ws, clf, runs_root, out) for ws, clf in pairs
+                                         if "active" in config.modes],
+                          desc="planner training", name=named)
+    t_test = time.perf_counter()
+    blocks = [(config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
+               runs_root, out) for ws, clf in pairs for mode in config.modes
+              for a in range(0, config.n_test_episodes, TEST_BLOCK)]
+    rows = [r for block in runner.map(_test_job, blocks, desc="test episodes",
+                                      name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}..)")
+            for r in block]
+    timing = {"classifiers": [{k: m.pop(k) for k in ("workspace", "classifier",
+                                                      "train_seconds")} for m in clf_metrics],
+              "planners": [p[1] for p in planners],
+              "test_episodes_seconds": time.perf_counter() - t_test}
+    for m, t in zip(clf_metrics, timing["classifiers"]):
+        m.update(workspace=t["workspace"], classifier=t["classifier"])
+    extra = {"classifiers": clf_metrics, "episodes": [p[0] for p in planners]}
+    return write_outputs(rows, extra, config, out, time.perf_counter() - t0, timing=timing,
+                         runner=repr(runner))
 
 
-def main(quick=False, workers=Table1Config.workers, workspaces=WORKSPACES, out=None,
-         force=False):
+def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False):
     """``egoloc reproduce``: the full run into runs/table1/ (``quick``: the smoke version
-    into runs/table1-quick/, classifiers in runs/train-quick/); returns table1.md's text."""
-    cfg = replace(Table1Config.quick() if quick else Table1Config(), workers=workers,
+    into runs/table1-quick/, classifiers in runs/train-quick/) on ``runner``; returns
+    table1.md's text."""
+    cfg = replace(Table1Config.quick() if quick else Table1Config(),
                   workspaces=tuple(workspaces))
     suffix = "-quick" if quick else ""
     out = out or "runs/table1" + suffix
-    run(cfg, out=out, runs_root="runs/train" + suffix, force=force)
+    run(cfg, out=out, runs_root="runs/train" + suffix, force=force, runner=runner)
     with open(os.path.join(out, "table1.md")) as f:
         return f.read()
 
@@ -332,8 +390,7 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
         raise ValueError(f"the test-episode index must be in 0..{cfg.n_test_episodes - 1} for "
                          f"the Table 1 run in {table1_dir}, got {index}")
     try:
-        robot = make_robot(ws_name, clf_name, TABLE1_ACTIONS, cfg.n_particles, cfg.n_cycles,
-                           cfg.seed, runs_root)
+        robot = robot_of(cfg, ws_name, clf_name, runs_root)
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{e} (or `make reproduce`, which trains everything)") from None
     if mode == "active":

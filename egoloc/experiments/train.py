@@ -23,6 +23,9 @@ class TrainConfig:
     batch_size: int = 32
     lr: float = 0.001
     hidden: int = 256                     # chosen from the validation learning curves
+    noise_level: float = 1.0              # of the dataset, and the place grid it is made of
+    cell_m: float = 2.0
+    bin_deg: float = 30.0
 
     def __post_init__(self):
         if self.n_train is None:
@@ -39,17 +42,17 @@ class TrainConfig:
 
     def dataset_config(self):
         return dataset.DatasetConfig(self.workspace, self.n_train, self.n_test, self.seed,
-                                     self.classes)
+                                     self.classes, self.noise_level, self.cell_m, self.bin_deg)
 
 
-def run(config, root="runs/train", data_root="data", progress=True, force=False):
+def run(config, root="runs/train", data_root="data", progress=True, force=False, runner=None):
     """Train, save the model and write config.json / metrics.json; returns the metrics. A
     folder holding a classifier trained with other settings is refused unless ``force``."""
     from egoloc.fileio import check_output_dir
     claim_output(classifiers.run_dir(config.workspace, config.classifier, config.classes, root),
                  config, force)
     check_output_dir(data_root, "dataset folder")
-    ds = dataset.get(config.dataset_config(), root=data_root, progress=progress)
+    ds = dataset.get(config.dataset_config(), root=data_root, progress=progress, runner=runner)
     n_classes = ds.places.n_classes
     t0 = time.perf_counter()
     clf = classifiers.fit(config.classifier, ds.train.maps, ds.train.y, n_classes, config.seed,
@@ -76,6 +79,24 @@ def ensure(workspace, classifier, seed=0, root="runs/train"):
     """Train ``classifier`` with the defaults of ``egoloc train`` unless ``root`` has one."""
     if not os.path.exists(classifiers.model_path(workspace, classifier, root=root)):
         run(TrainConfig(workspace, classifier, seed=seed), root=root)
+
+
+def finished(config, root="runs/train"):
+    """The metrics of a classifier trained with exactly ``config`` under ``root`` whose model
+    loads (verified), else None."""
+    import json
+    out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
+    try:
+        with open(os.path.join(out, "config.json")) as f:
+            same = json.load(f) == json.loads(json.dumps(asdict(config)))
+        with open(os.path.join(out, "metrics.json")) as f:
+            metrics = json.load(f)
+        if same:
+            classifiers.load(config.workspace, config.classifier, config.classes, root)
+            return metrics
+    except (OSError, ValueError):
+        pass
+    return None
 
 
 def main(config, root="runs/train", data_root="data", force=False):

@@ -1,0 +1,65 @@
+"""The one job runner: results in order on every backend, a dead worker named, and Table 1
+byte-identical whether it runs in this process, on 2 local workers or on a 2-worker Dask
+cluster."""
+import os
+
+import pytest
+
+from egoloc import dataset
+from egoloc.experiments import table1
+from egoloc.jobs import JobError, Runner
+
+
+def _square(x):
+    return x * x
+
+
+def _die(x):
+    if x == 1:
+        os._exit(3)                           # the worker process dies, no exception
+    return x
+
+
+def test_results_come_back_in_the_order_of_the_jobs():
+    jobs = [(x,) for x in range(12)]
+    assert Runner(1).map(_square, jobs, progress=False) == [x * x for x in range(12)]
+    with Runner(2) as runner:
+        assert runner.map(_square, jobs, progress=False) == [x * x for x in range(12)]
+        assert runner.map(_square, jobs[:3], progress=False) == [0, 1, 4]   # same workers
+
+
+def test_a_worker_that_dies_fails_the_run_naming_the_job():
+    with pytest.raises(JobError, match=r"died while running job 1 \(x=1\)"):
+        Runner(2).map(_die, [(0,), (1,), (2,)], progress=False, name=lambda j: f"(x={j[0]})")
+
+
+def test_bad_runner_settings_are_refused(monkeypatch):
+    with pytest.raises(ValueError, match="1..256"):
+        Runner(0)
+    monkeypatch.setenv("EGOLOC_SCHEDULER", "tcp://127.0.0.1:1")
+    assert Runner().scheduler == "tcp://127.0.0.1:1"
+
+
+TINY = table1.Table1Config(workspaces=("ws806",), n_train_views=900, n_test_views=100,
+                           n_train_episodes=20, n_test_episodes=24, n_particles=400)
+
+
+def _table1(root, runner):
+    out = root / "table1"
+    table1.run(TINY, out=str(out), data_root=str(root / "data"),
+               runs_root=str(root / "train"), runner=runner)
+    return {name: (out / name).read_bytes() for name in ("metrics.json", "episodes.csv")}
+
+
+def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(dataset, "JOB_BLOCKS", 1)     # dataset jobs of 500 views
+    monkeypatch.setattr(table1, "TEST_BLOCK", 12)     # 2 blocks of test episodes per mode
+    one = _table1(tmp_path / "one", Runner(1))
+    with Runner(2) as runner:
+        two = _table1(tmp_path / "two", runner)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        on_dask = _table1(tmp_path / "dask", Runner(scheduler=cluster.scheduler_address))
+    assert one == two == on_dask
+    assert one["episodes.csv"].count(b"\n") == 1 + 2 * 3 * 24

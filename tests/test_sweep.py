@@ -1,0 +1,72 @@
+"""egoloc sweep: a grid of one-cell Table 1 runs, one row each, resumed after an interruption,
+and bad configs refused in one line."""
+import csv
+import json
+
+import pytest
+
+from egoloc.cli import main
+from egoloc.experiments import sweep
+
+SPEC = """
+name = "tiny"
+[grid]
+mode = ["single", "passive"]
+n_particles = [300, 600]
+[fixed]
+workspace = "ws806"
+classifier = "histogram"
+n_train_views = 600
+n_test_views = 50
+n_test_episodes = 12
+n_train_episodes = 10
+"""
+
+
+def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "tiny.toml"
+    path.write_text(SPEC)
+    out = tmp_path / "sweeps"
+    calls = []
+    from egoloc.experiments import table1
+    original = table1.run
+
+    def interrupted_after_two(config, **kw):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(config)
+        return original(config, **kw)
+    monkeypatch.setattr(table1, "run", interrupted_after_two)
+    assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 130
+    rows = list(csv.DictReader(open(out / "tiny" / "results.csv")))
+    assert len(rows) == 2                       # the two finished runs survive the Ctrl-C
+    monkeypatch.setattr(table1, "run", original)
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 0
+    assert "4 of 4 runs finished (2 now)" in capsys.readouterr().out
+    rows = list(csv.DictReader(open(out / "tiny" / "results.csv")))
+    assert [(r["mode"], r["n_particles"]) for r in rows] == [
+        ("single", "300"), ("single", "600"), ("passive", "300"), ("passive", "600")]
+    merged = json.loads((out / "tiny" / "metrics.json").read_text())
+    for r in rows:
+        assert float(r["top1"]) == pytest.approx(merged[r["run"]]["top1"]["top1"], abs=1e-4)
+        assert int(r["n"]) == 12
+    # runs that differ only in mode and particles share one dataset and one classifier
+    assert len(list((out / "tiny" / "train").iterdir())) == 1
+    assert len(list((out / "tiny" / "data" / "ws806").iterdir())) == 1
+
+
+@pytest.mark.parametrize("text, says", [
+    ('name = "x"\n[grid]\nparticles = [1]\n', "unknown setting(s) particles"),
+    ('name = "x"\n[grid]\nmode = []\n', "must be a non-empty list"),
+    ('name = "x"\n[grid]\nmode = ["sideways"]\n', "mode 'sideways' is not one of"),
+    ('name = "x"\n[fixed]\nworkspace = "ws999"\n', "unknown workspace 'ws999'"),
+    ('name = "x"\n[grid\n', "is not valid TOML"),
+    ('[grid]\nmode = ["single"]\n', "\"name\" must be a folder name")])
+def test_a_bad_sweep_config_is_one_line(tmp_path, capsys, text, says):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "o").exists()
