@@ -197,8 +197,8 @@ def _broken(recording, tmp_path, how):
         np.save(out / "frames" / "000000.npy", np.zeros((256, 256), np.float32))
     elif how == "labels":
         meta["labels"] = "coco"
-    elif how == "all-other":                 # 3 % of the frames blank: more than 1 %
-        for i in range(0, len(poses) - 1, 33):
+    elif how == "all-other":                 # 10 % of the frames blank: more than 5 %
+        for i in range(0, len(poses) - 1, 10):
             cv2.imwrite(str(out / "frames" / f"{i:06d}.png"),
                         np.full((256, 256), LABEL_ID["other"], np.uint8))
     elif how == "uncovered":

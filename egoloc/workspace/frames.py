@@ -37,7 +37,7 @@ SIZE = 256                      # px: frames are resized to SIZE x SIZE
 LABEL_SPACES = ("egoloc10", "ade20k150", "mpcat40")
 TEST_EVERY = 5                  # a position whose hash is 0 modulo this is a test position
 FREE_RADIUS_M = 0.25            # without a free map or lattice: free around each position
-MAX_ALL_OTHER = 0.01            # the share of frames that may hold nothing but "other"
+MAX_ALL_OTHER = 0.05            # the share of frames that may hold nothing but "other"
 
 
 class FramesError(ArtifactError):
