@@ -86,6 +86,14 @@ def _field(parser, flag, cls, name, **kw):
 
 
 
+def _outputs(parser, what, default_out):
+    """--runs (trained classifiers), --out and --force of an experiment writing ``what``."""
+    parser.add_argument("--runs", default=TRAINED, help="trained classifiers")
+    parser.add_argument("--out", help=f"folder for the {what} (default {default_out})")
+    parser.add_argument("--force", action="store_true",
+                        help=f"replace a {what} made with other settings")
+
+
 def _config(cls, args, *names):
     """``cls`` from the parsed values of its fields ``names``."""
     return cls(**{n: getattr(args, n) for n in names})
@@ -266,10 +274,7 @@ def build_parser():
     _field(lt, "--eval-episodes", LongtermConfig, "n_eval_episodes")
     lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
     _field(lt, "--seed", LongtermConfig, "seed")
-    lt.add_argument("--runs", default=TRAINED, help="trained classifiers")
-    lt.add_argument("--out", help="folder for the walk (default runs/longterm/WS[-no-unstick])")
-    lt.add_argument("--force", action="store_true",
-                    help="replace a walk made with other settings")
+    _outputs(lt, "walk", "runs/longterm/WS[-no-unstick]")
     lt.set_defaults(func=cmd_longterm)
 
     st = sub.add_parser("study", help="why the planner helps (validation episodes) "
@@ -277,11 +282,8 @@ def build_parser():
     st.add_argument("workspace", metavar="name", nargs="?", default=StudyConfig.workspace)
     _field(st, "--val-episodes", StudyConfig, "n_val_episodes")
     _field(st, "--train-episodes", StudyConfig, "n_train_episodes")
-    st.add_argument("--runs", default=TRAINED, help="trained classifiers")
     st.add_argument("--table1", default=TABLE1, help="Table 1's planners")
-    st.add_argument("--out", help="folder for the study (default runs/policy_study/WS)")
-    st.add_argument("--force", action="store_true",
-                    help="replace a study made with other settings")
+    _outputs(st, "study", "runs/policy_study/WS")
     st.set_defaults(func=cmd_study)
 
     from egoloc.experiments.kidnap import KidnapConfig
@@ -291,10 +293,7 @@ def build_parser():
     _field(kd, "--classifier", KidnapConfig, "classifier", choices=CLASSIFIERS)
     _field(kd, "--kidnappings", KidnapConfig, "n_kidnappings")
     _field(kd, "--seed", KidnapConfig, "seed")
-    kd.add_argument("--runs", default=TRAINED, help="trained classifiers")
-    kd.add_argument("--out", help="folder (default runs/kidnap/WS)")
-    kd.add_argument("--force", action="store_true",
-                    help="replace results made with other settings")
+    _outputs(kd, "kidnapping experiment", "runs/kidnap/WS")
     kd.set_defaults(func=cmd_kidnap)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")

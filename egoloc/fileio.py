@@ -81,6 +81,24 @@ def atomic(path):
         raise
 
 
+def read_config(path, error=None):
+    """The object in a JSON (or, for a .toml name, TOML) file; ``error`` (an ArtifactError
+    class) says in one line that it cannot be read or parsed."""
+    error = error or ArtifactError
+    toml = path.endswith(".toml")
+    try:
+        if toml:
+            import tomllib
+            with open(path, "rb") as f:
+                return tomllib.load(f)
+        with open(path) as f:
+            return json.load(f)
+    except OSError as e:
+        raise error(f"{path}: {e.strerror}") from None
+    except ValueError as e:
+        raise error(f"{path} is not valid {'TOML' if toml else 'JSON'} ({e})") from None
+
+
 def write_text(path, text):
     with atomic(path) as tmp, open(tmp, "w") as f:
         f.write(text)

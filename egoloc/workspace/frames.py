@@ -25,7 +25,7 @@ import tempfile
 import cv2
 import numpy as np
 
-from egoloc.fileio import ArtifactError, check_output_dir
+from egoloc.fileio import ArtifactError, check_output_dir, read_config
 from egoloc.labels import (ADE20K150, ADE20K150_OF, ADE20K150_SIZE, LABEL_ID, LABELS, MPCAT40,
                            MPCAT40_SIZE)
 from egoloc.workspace.motion import MotionNoise, clearance_table, wrap_angle
@@ -102,13 +102,7 @@ def label_table(labels):
 
 def _meta(folder):
     path = os.path.join(folder, "meta.json")
-    try:
-        with open(path) as f:
-            meta = json.load(f)
-    except OSError as e:
-        raise FramesError(f"{path}: {e.strerror}") from None
-    except ValueError as e:
-        raise FramesError(f"{path} is not JSON ({e})") from None
+    meta = read_config(path, FramesError)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise FramesError(f"{path} is not an {FORMAT} header (needs \"format\": \"{FORMAT}\")")
     if meta.get("version") != VERSION:
