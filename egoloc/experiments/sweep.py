@@ -29,7 +29,7 @@ import os
 from dataclasses import asdict, fields, replace
 
 from egoloc.experiments.table1 import Table1Config
-from egoloc.fileio import ArtifactError, write_csv, write_json
+from egoloc.fileio import read_config, write_csv, write_json
 
 CELL = ("workspace", "classifier", "mode")
 SETTINGS = tuple(f.name for f in fields(Table1Config)
@@ -39,19 +39,9 @@ TRAINING = ("n_train_views", "n_test_views", "seed", "noise_level", "cell_m", "b
 
 def load_spec(path):
     """{name, grid, fixed} of a sweep config file, checked; ValueError says what is wrong."""
-    try:
-        if path.endswith(".toml"):
-            import tomllib
-            with open(path, "rb") as f:
-                spec = tomllib.load(f)
-        else:
-            with open(path) as f:
-                spec = json.load(f)
-    except OSError as e:
-        raise ArtifactError(f"{path}: {e.strerror}") from None
-    except ValueError as e:
-        raise ArtifactError(f"{path} is not valid {'TOML' if path.endswith('.toml') else 'JSON'}"
-                            f" ({e})") from None
+    spec = read_config(path)
+    if not isinstance(spec, dict):
+        raise ValueError(f"{path}: a sweep config is a table of name, grid and fixed")
     name = spec.get("name")
     if not isinstance(name, str) or not name or os.sep in name or name.startswith("."):
         raise ValueError(f"{path}: \"name\" must be a folder name, got {name!r}")
