@@ -63,3 +63,13 @@ def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, 
         on_dask = _table1(tmp_path / "dask", Runner(scheduler=cluster.scheduler_address))
     assert one == two == on_dask
     assert one["episodes.csv"].count(b"\n") == 1 + 2 * 3 * 24
+
+
+def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
+    first = _table1(tmp_path, Runner(1))
+    out = tmp_path / "table1"
+    import json
+    again = _table1(tmp_path, Runner(1))
+    timing = json.loads((out / "timing.json").read_text())["jobs"]
+    assert all(p.get("reused") for p in timing["planners"])
+    assert again == first                      # the same results from the reused files

@@ -117,22 +117,38 @@ def test_episode(ws, cfg, index):
 TEST_BLOCK = 250   # test episodes per job
 
 
+PLANNER_SETTINGS = ("n_train_episodes", "n_particles", "n_cycles", "seed", "noise_level",
+                    "cell_m", "bin_deg")
+
+
 def _planner_job(cfg, ws_name, clf_name, runs_root, out):
     """Train the planner of one (workspace, classifier) and save it; returns (its record, its
-    seconds)."""
+    seconds). A planner saved by a run of the same settings, from the same classifier and
+    versions, is reused (a rerun resumes)."""
+    from egoloc.fileio import ArtifactError, read_npz
+    from egoloc.planner import FORMAT_VERSION
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    settings = {k: getattr(cfg, k) for k in PLANNER_SETTINGS}
+    path = planner_path(out, ws_name, clf_name)
+    try:
+        expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
+        record = read_npz(path, "planner", FORMAT_VERSION, "", expect)[1]["config"]["record"]
+        return record, {"workspace": ws_name, "classifier": clf_name, "train_seconds": 0.0,
+                        "reused": True}
+    except (ArtifactError, KeyError):
+        pass
     t0 = time.perf_counter()
     train_starts = start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, "train_starts")
     success = [robot.episode(pose, "active", stream(cfg.seed, "train_episode", i),
                              episode_index=i, learn=True).success
                for i, pose in enumerate(train_starts)]
-    robot.planner.save(planner_path(out, ws_name, clf_name),
-                       planner_provenance(ws_name, robot.classifier))
     curve = [float(np.mean(success[i:i + 1000])) for i in range(0, len(success), 1000)]
-    return ({"workspace": ws_name, "classifier": clf_name,
-             "planner_items": robot.planner.n_items, "train_success_per_1000": curve},
-            {"workspace": ws_name, "classifier": clf_name,
-             "train_seconds": time.perf_counter() - t0})
+    record = {"workspace": ws_name, "classifier": clf_name,
+              "planner_items": robot.planner.n_items, "train_success_per_1000": curve}
+    robot.planner.save(path, {**planner_provenance(ws_name, robot.classifier),
+                              "settings": settings, "record": record})
+    return record, {"workspace": ws_name, "classifier": clf_name,
+                    "train_seconds": time.perf_counter() - t0}
 
 
 def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):

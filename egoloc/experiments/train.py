@@ -85,10 +85,14 @@ def finished(config, root="runs/train"):
     """The metrics of a classifier trained with exactly ``config`` under ``root`` whose model
     loads (verified), else None."""
     import json
+    from dataclasses import fields
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     try:
         with open(os.path.join(out, "config.json")) as f:
-            same = json.load(f) == json.loads(json.dumps(asdict(config)))
+            saved = json.load(f)
+        # a field added since the classifier was saved: it was trained with its default
+        saved = {f.name: saved.get(f.name, f.default) for f in fields(config)}
+        same = saved == json.loads(json.dumps(asdict(config)))
         with open(os.path.join(out, "metrics.json")) as f:
             metrics = json.load(f)
         if same:
