@@ -313,6 +313,7 @@ class RRPF:
             for kind, pool in self._pools.items():
                 self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
             self._restart_rng = rng
+            self.w_slow = self.w_fast = 0.0        # a new task: no recovery history
         else:
             u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
         k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)
@@ -359,7 +360,10 @@ class RRPF:
         self._tie_u = float(self._draw("uniform", 1)[0])
 
     def reset_uniform(self):
-        """A global relocalisation request: forget everything, particles uniform again."""
+        """A global relocalisation request: particles uniform again, every score and the
+        recovery averages forgotten (``reset`` without an episode's generator keeps the
+        averages, as the filter's own re-initialisation does)."""
+        self.w_slow = self.w_fast = 0.0
         self.reset()
 
     def effective_sample_size(self, weights):
@@ -380,7 +384,8 @@ class RRPF:
         view at the particles, updates a slow and a fast average; each particle is then
         replaced, with probability max(0, 1 - w_fast / w_slow), by one drawn uniformly over
         free space that keeps the replaced particle's score, so it competes on the views to
-        come. The averages persist across ``reset``."""
+        come. The averages start afresh with each episode (``reset(rng)``) and at
+        ``reset_uniform``."""
         slow, fast = self.recovery_alpha
         if self.w_slow == 0.0:
             self.w_slow = self.w_fast = fit
@@ -409,7 +414,8 @@ class RRPF:
             alive = self._cls >= 0
             self._particles[4] += np.where(alive, rr[np.maximum(self._cls, 0)], 0.0)
             w = self._weights()
-            if w.sum() > 0 and self.effective_sample_size(w) >= self.min_ess * self.n:
+            if (w.sum() > 0 and alive.all()      # a dead particle is always resampled away
+                    and self.effective_sample_size(w) >= self.min_ess * self.n):
                 self._draw("uniform", 1)               # the draw resampling would take
                 self._pooled_fresh = False
                 return float(w.sum())

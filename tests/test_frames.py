@@ -76,40 +76,54 @@ def test_a_perceived_export_stores_the_noisy_views(ws806, lattice_poses, tmp_pat
         assert np.array_equal(rec.render(*pose), noise(clean, rng, ids))
 
 
-def _plain_nearest(poses, pose, step, bin_rad):
-    """Indices of the recorded poses nearest ``pose`` by a plain search (several on a tie, as
-    a 45 deg turn from a bin centre lands on a bin edge): position within step / 2 in x and y
-    (nearest by the larger offset), then heading within bin / 2; [] if none."""
+def _angle(a, b):
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+def _plain_nearest(poses, pose, step, bin_rad, towards):
+    """Index of the recorded pose nearest ``pose`` by a plain search: position within step / 2
+    in x and y (nearest by the larger offset), then heading within bin / 2, a tie of headings
+    to the one nearer ``towards``; -1 if none."""
     near = []
     for i, (x, y, th) in enumerate(poses):
         dpos = max(abs(x - pose[0]), abs(y - pose[1]))
-        dth = abs((th - pose[2] + math.pi) % (2 * math.pi) - math.pi)
+        dth = _angle(th, pose[2])
         if dpos <= step / 2 + 1e-9 and dth <= bin_rad / 2 + 1e-9:
-            near.append((round(dpos, 6), round(dth, 6), i))
-    return [i for dp, dt, i in near if (dp, dt) == min(near)[:2]] if near else []
+            near.append((round(dpos, 6), round(dth, 6), round(_angle(th, towards), 6), i))
+    return min(near)[3] if near else -1
 
 
 def test_recorded_motion_matches_a_plain_nearest_pose_search(recording):
     from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.workspace.motion import free_run
     rec = workspace.load(recording)
     rng = np.random.default_rng(0)
     moved = collided = 0
+    bin_rad = math.radians(30)
     for k in rng.integers(0, len(rec.poses), 60):
         pose = rec.poses[k]
         for r, f in TABLE1_ACTIONS:
             new, info = rec.step(pose, (r, f))
             th = (pose[2] + math.radians(r)) % (2 * math.pi)
-            turned = _plain_nearest(rec.poses, (pose[0], pose[1], th), 1.0, math.radians(30))
-            goal = (pose[0] + f * math.cos(th), pose[1] + f * math.sin(th), th)
-            arrived = _plain_nearest(rec.poses, goal, 1.0, math.radians(30)) if f else []
-            if arrived:
-                assert any(np.array_equal(new, rec.poses[i]) for i in arrived)
-                assert not info["collided"]
-                assert info["forward"] == pytest.approx(np.hypot(*(new[:2] - pose[:2])))
+            here = rec.poses[_plain_nearest(rec.poses, (pose[0], pose[1], th), 1.0, bin_rad,
+                                            pose[2])]
+            if r % 30 == 0:                         # a turn by whole bins is exact
+                assert _angle(here[2], th) < 1e-9
+            else:                                   # +-45 deg: the smaller of the two turns
+                assert _angle(here[2], pose[2]) == pytest.approx(math.radians(30))
+            c, s = math.cos(here[2]), math.sin(here[2])
+            goal = (here[0] + f * c, here[1] + f * s, here[2])
+            arrived = _plain_nearest(rec.poses, goal, 1.0, bin_rad, here[2]) if f else -1
+            x0, y0, inv, nx, ny = rec.raster_grid
+            path_free = f == 0 or free_run(float(here[0]), float(here[1]), c, s, f,
+                                           rec.clearance, nx, ny, x0, y0, inv) >= f - 1e-9
+            if arrived >= 0 and path_free:
+                assert np.array_equal(new, rec.poses[arrived]) and not info["collided"]
+                assert info["forward"] == pytest.approx(np.hypot(*(new[:2] - here[:2])))
                 moved += 1
             else:
                 assert info["collided"] == (f > 0) and info["forward"] == 0
-                assert any(np.array_equal(new, rec.poses[i]) for i in turned)
+                assert np.array_equal(new, here)
                 collided += f > 0
     assert moved > 100 and collided > 10            # both cases were exercised
 
@@ -162,6 +176,9 @@ def test_free_space_from_positions_when_there_is_no_free_map(recording, tmp_path
     d = np.abs(centres[:, None, :] - rec._positions[None]).max(axis=2).min(axis=1)
     assert (d <= 0.5).all()                          # every free cell within half a step
     assert rec.is_free(rec.poses[:, 0], rec.poses[:, 1]).all()
+    near = rec._positions[:, None, :] + np.array([[dx, dy] for dx in (-0.45, 0.45)
+                                                  for dy in (-0.45, 0.45)])[None]
+    assert rec.is_free(near[..., 0].ravel(), near[..., 1].ravel()).all()   # and all of them
     assert GridPlaces(rec).classify(rec.poses).min() >= 0
 
 
@@ -218,7 +235,7 @@ def test_a_bad_recording_is_one_line_and_leaves_no_dataset(recording, tmp_path, 
     root = tmp_path / "data"
     code = main(["dataset", "--frames", folder, "--root", str(root)])
     err = capsys.readouterr().err
-    said = [ln for ln in err.splitlines() if ln.strip() and not ln.endswith("view/s]")]
+    said = [ln for ln in err.splitlines() if ln.strip() and "view/s" not in ln]   # bars
     assert code == 2 and len(said) == 1 and said[0].startswith("egoloc dataset: error: ")
     assert says in said[0] and "Traceback" not in err
     assert not root.exists() or not any(f for _, _, f in os.walk(root))

@@ -67,3 +67,23 @@ def test_kidnappings_replay_alike_and_count_from_the_teleport(runs, monkeypatch)
             assert len(after) == cfg.max_views and not any(after)
         else:
             assert after.index(True) + 1 == r["recovered_after"] == len(after)
+
+
+def test_every_trial_replays_alone_with_injection(runs):
+    """Trials are independent: trial i on a fresh filter gives what the experiment, which ran
+    trials 0..i-1 on the same filter first, wrote for it."""
+    from egoloc.episode import LONGTERM_ACTIONS
+    from egoloc.experiments.common import make_robot
+    from egoloc.rrpf import RRPF
+    cfg = kidnap.KidnapConfig("ws806", "histogram", n_kidnappings=5, max_views=8,
+                              n_particles=800, recovery_alpha=(0.05, 0.5))
+    _, out = kidnap.run(cfg, str(runs / "inject"), str(runs / "train"), progress=False)
+    with open(f"{out}/trials.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["variant"] == "inject"]
+    for i in (4, 2):
+        robot = make_robot("ws806", "histogram", LONGTERM_ACTIONS, 800,
+                           runs_root=str(runs / "train"), unstick=True)
+        robot.pf = RRPF(robot.ws, robot.places, 800, seed=0, recovery_alpha=(0.05, 0.5))
+        r = kidnap.trial(robot, cfg, i)
+        assert (rows[i]["converged_after"], rows[i]["recovered_after"]) == (
+            str(r["converged_after"] or ""), str(r["recovered_after"] or ""))

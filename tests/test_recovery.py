@@ -94,3 +94,18 @@ def test_reset_uniform_forgets_and_bad_settings_are_refused(ws801, places):
                {"recovery_alpha": (0.5, 0.1)}):
         with pytest.raises(ValueError):
             RRPF(ws801, places, 100, **kw)
+
+
+def test_an_injected_particle_keeps_the_score_of_the_one_it_replaces(ws801, places):
+    pf = RRPF(ws801, places, 3000, seed=6, recovery_alpha=(0.01, 0.9))
+    for rr in views(places, 3, 3):
+        pf.update(rr)
+    before, n_before = pf.state(), pf.n_injected
+    pf._inject(0.1 * pf.w_slow)                # a view that fits far worse: injection
+    after = pf.state()
+    moved = (after["x"] != before["x"]) | (after["y"] != before["y"])
+    assert 0.3 * pf.n < moved.sum() < pf.n and pf.n_injected - n_before == moved.sum()
+    np.testing.assert_array_equal(after["score"], before["score"])
+    # injected positions spread over the free space: every fifth of x is visited
+    x0, _, x1, _ = ws801.extent
+    assert len(np.unique(((after["x"][moved] - x0) / (x1 - x0) * 5).astype(int))) == 5

@@ -3,8 +3,8 @@
 One trial: the robot starts at a random free pose with a fresh filter and walks (the long-term
 walk's action set and dead-end escape, random actions) until the filter has converged — its
 top-1 right at ``converged_views`` viewpoints in a row, within ``max_views``; then it is
-teleported to another random free pose without telling the filter, and walks on until the
-top-1 is right again (or ``max_views`` viewpoints pass: never). Every variant of the filter runs
+teleported to a random free pose of another place class without telling the filter, and walks
+on until the top-1 is right again, once (or ``max_views`` viewpoints pass: never). Every variant of the filter runs
 the same trials (same start and kidnap poses, same seeds):
 
 - ``paper``: the paper's filter, resampling at every view;
@@ -73,12 +73,16 @@ def _walk(robot, pose, rng, max_views, stop):
 def trial(robot, cfg, index):
     """One kidnapping: {converged_after, recovered_after} in viewpoints (None: never)."""
     rng = stream(cfg.seed, "kidnap", index)
-    start, kidnap_to = robot.ws.sample_free_poses(2, rng)
+    start = robot.ws.sample_free_poses(1, rng)[0]
     robot.pf.reset(rng)
     robot.blocked = False
-    _, converged = _walk(robot, start, rng, cfg.max_views, lambda k: k >= cfg.converged_views)
+    there, converged = _walk(robot, start, rng, cfg.max_views,
+                             lambda k: k >= cfg.converged_views)
     if converged is None:
         return {"converged_after": None, "recovered_after": None}
+    kidnap_to = there                            # a pose of another place class
+    while robot.places.classify(kidnap_to)[0] == robot.places.classify(there)[0]:
+        kidnap_to = robot.ws.sample_free_poses(1, rng)[0]
     robot.blocked = False
     _, recovered = _walk(robot, kidnap_to, rng, cfg.max_views, lambda k: k >= 1)
     return {"converged_after": converged, "recovered_after": recovered}

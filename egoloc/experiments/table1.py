@@ -284,7 +284,9 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
     from egoloc import classifiers, workspace
     from egoloc.experiments.train import TrainConfig
     for ws in config.workspaces:               # unknown names fail before any work
-        workspace.load(ws)
+        if getattr(workspace.load(ws), "lattice", ()) is None:
+            raise ValueError(f"{ws} has no lattice in meta.json: episodes need one "
+                             f"(docs/frames.md)")
     claim_output(out, config, force, ignore=("workers",))
     for ws in config.workspaces:
         for clf in config.classifiers:

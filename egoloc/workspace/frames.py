@@ -79,7 +79,8 @@ def label_table(labels):
         except (TypeError, ValueError):
             raise FramesError("a custom label mapping's keys must be integer source ids, "
                               f"got {sorted(labels)[:5]}") from None
-        bad = sorted({v for v in pairs.values() if v not in LABEL_ID})
+        bad = sorted({str(v) for v in pairs.values() if not isinstance(v, str)
+                      or v not in LABEL_ID})
         if bad or not pairs or min(pairs) < 0 or max(pairs) > 65535:
             raise FramesError(f"a custom label mapping maps ids 0..65535 to egoloc labels "
                               f"({', '.join(LABELS)}); got {bad or sorted(pairs)[:5]}")
@@ -113,6 +114,10 @@ def _meta(folder):
         v = meta.get(field)
         if not isinstance(v, (int, float)) or not lo <= v <= hi:
             raise FramesError(f"{path}: {field} must be a number in {lo:g}..{hi:g}, got {v!r}")
+    bins = 360 / meta["bin_deg"]
+    if abs(bins - round(bins)) > 1e-9 or round(bins) % 2:
+        raise FramesError(f"{path}: bin_deg must divide 360 into an even number of bins (the "
+                          f"filter needs one), e.g. 30 or 45, got {meta['bin_deg']!r}")
     lattice = meta.get("lattice")
     if lattice is not None and not (isinstance(lattice, dict) and all(
             isinstance(lattice.get(k), (int, float)) and lattice[k] > 0
@@ -225,7 +230,8 @@ class RecordedWorkspace(FreeSpace):
     ValueError); ``step`` turns, then drives to the recorded pose nearest the commanded
     result: where there is none within tolerance the drive is a collision and the robot stays
     where it turned (no actuation noise: the lattice quantises the motion). The filter models
-    that quantisation by the workspace's ``motion_noise`` (the simulator's default). Free space:
+    that quantisation by ``motion_noise``: the sd of a uniform error over a lattice bin and a
+    lattice step beside the simulator's relative terms. Free space:
     the free map when the recording has one, else the 5 cm cells within half a lattice step
     (or FREE_RADIUS_M) of a recorded position."""
 
@@ -239,11 +245,14 @@ class RecordedWorkspace(FreeSpace):
         self._table = meta["label_table"]
         self.camera = Camera(SIZE, SIZE, float(meta["hfov_deg"]))
         self.place_grid = (float(meta["cell_m"]), float(meta["bin_deg"]))
-        self.motion_noise = MotionNoise()
         self.boxes, self.rooms = np.zeros((0, 7)), []
         lattice = meta.get("lattice")
         self.lattice = None if lattice is None else (float(lattice["step_m"]),
                                                      math.radians(lattice["bin_deg"]))
+        # the filter's model of the lattice's quantisation: the sd of a uniform error over a
+        # bin and over a step (width / sqrt 12) beside the simulator's relative terms
+        self.motion_noise = MotionNoise() if lattice is None else MotionNoise(
+            lattice["bin_deg"] / math.sqrt(12), 0.03, lattice["step_m"] / math.sqrt(12), 0.05)
         if "free_map" in meta:
             self._load_free_map(meta)
         else:
@@ -264,14 +273,16 @@ class RecordedWorkspace(FreeSpace):
 
     @functools.cached_property
     def fingerprint(self):
-        """SHA-256 hex of meta.json, poses.csv and each frame file's name and size: what the
-        recording's datasets are keyed by."""
+        """SHA-256 hex of meta.json, poses.csv and each frame file's name, size and
+        modification time: what the recording's datasets are keyed by (a frame rewritten in
+        place changes it)."""
         h = hashlib.sha256()
         for name in ("meta.json", "poses.csv"):
             with open(os.path.join(self.folder, name), "rb") as f:
                 h.update(f.read())
         for path in self._files:
-            h.update(f"{os.path.basename(path)}|{os.path.getsize(path)}|".encode())
+            st = os.stat(path)
+            h.update(f"{os.path.basename(path)}|{st.st_size}|{st.st_mtime_ns}|".encode())
         return h.hexdigest()
 
     def _load_free_map(self, meta):
@@ -313,8 +324,10 @@ class RecordedWorkspace(FreeSpace):
         return self.poses[np.minimum((u * len(self.poses)).astype(np.int64),
                                      len(self.poses) - 1)].copy()
 
-    def nearest(self, pose):
-        """Index of the recorded pose nearest ``pose`` within the lattice's tolerance, or -1."""
+    def nearest(self, pose, towards=None):
+        """Index of the recorded pose nearest ``pose`` within the lattice's tolerance, or -1;
+        of two headings equally near (a 45 deg turn from a bin centre lands on a bin edge),
+        the one nearer to heading ``towards`` (the smaller turn), else the first recorded."""
         if self.lattice is None:
             raise ValueError(f"{self.folder} has no lattice in meta.json, so it cannot be "
                              f"rendered or driven in (datasets need none)")
@@ -323,9 +336,11 @@ class RecordedWorkspace(FreeSpace):
         if not d <= step / 2 + 1e-9:
             return -1
         frames = np.nonzero(self._at == i)[0]
-        dh = wrap_angle(self.poses[frames, 2] - pose[2])
-        dh = np.round(np.minimum(dh, 2 * np.pi - dh), 9)     # a tie: the first recorded
-        best = int(np.argmin(dh))
+        gap = lambda h: np.round(np.minimum(wrap_angle(h - self.poses[frames, 2]),
+                                            wrap_angle(self.poses[frames, 2] - h)), 9)
+        dh = gap(pose[2])
+        tie = gap(towards) if towards is not None else np.zeros(len(frames))
+        best = int(np.lexsort((tie, dh))[0])
         return int(frames[best]) if dh[best] <= bin_rad / 2 + 1e-9 else -1
 
     @functools.lru_cache(maxsize=512)
@@ -353,21 +368,34 @@ class RecordedWorkspace(FreeSpace):
         return (views, None) if with_ids else views
 
     def step(self, pose, action, rng=None):
-        """Turn, then drive to the nearest recorded pose (see the class); ``rng`` unused."""
+        """Turn, then drive (see the class); ``rng`` unused. The turn goes to the recorded
+        heading nearest the commanded one (not executed when there is none); the drive runs
+        along that heading and arrives at the recorded pose nearest its end, unless its path
+        meets an occupied cell of the free space first (``motion.free_run``) or no recorded
+        pose is near its end: then it is a collision and the robot stays where it turned.
+        info: the executed 'rotation' (rad) and 'forward' (m), and 'collided'."""
+        from egoloc.workspace.motion import free_run
         r_deg, f_m = float(action[0]), float(action[1])
         if not (np.isfinite(r_deg) and np.isfinite(f_m) and f_m >= 0):
             raise ValueError(f"an action is (r deg, f m >= 0), both finite, got {action}")
-        theta = float(wrap_angle(pose[2] + math.radians(r_deg)))
-        turned = self.nearest((pose[0], pose[1], theta))
-        here = self.poses[turned].copy() if turned >= 0 else np.array([pose[0], pose[1], theta])
-        goal = (pose[0] + f_m * math.cos(theta), pose[1] + f_m * math.sin(theta), theta)
-        arrived = self.nearest(goal) if f_m > 0 else -1
-        if arrived < 0:
-            return here, {"rotation": math.radians(r_deg), "forward": 0.0,
-                          "collided": f_m > 0}
+        pose = np.asarray(pose, np.float64)
+        turned = self.nearest((pose[0], pose[1], pose[2] + math.radians(r_deg)), pose[2])
+        if turned < 0:
+            return pose.copy(), {"rotation": 0.0, "forward": 0.0, "collided": f_m > 0}
+        here = self.poses[turned].copy()
+        rotation = float(wrap_angle(here[2] - pose[2] + math.pi) - math.pi)
+        if f_m == 0:
+            return here, {"rotation": rotation, "forward": 0.0, "collided": False}
+        c, s = math.cos(here[2]), math.sin(here[2])
+        x0, y0, inv_res, nx, ny = self.raster_grid
+        clear = free_run(float(here[0]), float(here[1]), c, s, f_m, self.clearance, nx, ny,
+                         x0, y0, inv_res) >= f_m - 1e-9
+        arrived = self.nearest((here[0] + f_m * c, here[1] + f_m * s, here[2]), here[2])
+        if not clear or arrived < 0:
+            return here, {"rotation": rotation, "forward": 0.0, "collided": True}
         new = self.poses[arrived].copy()
-        return new, {"rotation": math.radians(r_deg), "collided": False,
-                     "forward": float(np.hypot(*(new[:2] - np.asarray(pose[:2]))))}
+        return new, {"rotation": rotation, "collided": False,
+                     "forward": float(np.hypot(*(new[:2] - here[:2])))}
 
     def split(self):
         """(n,) bool, True for frames of test positions: the first 8 bytes of SHA-256 of the
