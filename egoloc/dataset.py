@@ -222,8 +222,9 @@ def build_recorded(config, ws, progress=True):
         maps, all_other = [], []
         for k in tqdm(idx, desc=f"{os.path.basename(ws.folder)} {name}", disable=not progress,
                       unit="view"):
-            maps.append(parse(ws.frame(k)))
-            all_other.append(bool((ws.frame(k) == LABEL_ID["other"]).all()))
+            frame = ws.frame(k)
+            maps.append(parse(frame))
+            all_other.append(bool((frame == LABEL_ID["other"]).all()))
         check_other(ws.folder, [ws.frame_names[k] for k in idx], all_other)
         out[name] = Split(poses, y, maps)
     return Dataset(config, places, out["train"], out["test"])

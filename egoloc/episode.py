@@ -20,6 +20,7 @@ import numpy as np
 
 from egoloc.rrpf import reciprocal_ranks
 from egoloc.scene_graph import parse
+from egoloc.workspace.motion import angle_gap
 
 MODES = ("active", "passive", "single")
 
@@ -60,8 +61,7 @@ class Cycle:
     @property
     def heading_error(self):
         """Degrees (0..180) between the estimated and the true heading."""
-        d = abs(self.estimate[2] - self.pose[2]) % (2 * np.pi)
-        return float(np.degrees(min(d, 2 * np.pi - d)))
+        return float(np.degrees(angle_gap(self.estimate[2], self.pose[2])))
 
 
 @dataclass
@@ -129,7 +129,7 @@ class Robot:
             cycle = Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
                           view if record else None, emap if record else None,
                           self.pf.poses() if record else None, times, unstuck=unstuck,
-                          estimate=self.pf.pose_estimate())
+                          estimate=self.pf.pose_estimate(top1))
             cycles.append(cycle)
             if last:
                 break

@@ -316,15 +316,22 @@ class RRPF:
             self.w_slow = self.w_fast = 0.0        # a new task: no recovery history
         else:
             u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
+        self._scatter(slice(None), u)
+        self._particles[4] = 0.0
+        self._tie_u = 0.5
+
+    def _scatter(self, which, u):
+        """Place particles ``which`` (an index or slice) uniformly over free space from the
+        uniforms ``u`` (4, m): a free raster cell, a position inside it, a heading; their
+        scores are left alone."""
         k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)
         res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
         a = 2.0 * np.pi * u[3]
-        self._particles[0] = x0 + (self._free_ix[k] + u[1]) * res
-        self._particles[1] = y0 + (self._free_iy[k] + u[2]) * res
-        self._particles[2], self._particles[3], self._particles[4] = np.cos(a), np.sin(a), 0.0
+        self._particles[0, which] = x0 + (self._free_ix[k] + u[1]) * res
+        self._particles[1, which] = y0 + (self._free_iy[k] + u[2]) * res
+        self._particles[2, which], self._particles[3, which] = np.cos(a), np.sin(a)
         classify_kernel(self._particles, self._cls, *self.geometry.lookup)
         self._pooled_fresh = False
-        self._tie_u = 0.5
 
     def predict(self, action, bumped=None):
         """Move the particles by the commanded ``action`` (r deg counter-clockwise, then f m
@@ -395,15 +402,7 @@ class RRPF:
         u = self._draw("uniform", 5 * self.n).reshape(5, self.n)
         new = np.flatnonzero(u[4] < p)
         if len(new):
-            k = np.minimum((u[0, new] * len(self._free_ix)).astype(np.int64),
-                           len(self._free_ix) - 1)
-            res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
-            a = 2.0 * np.pi * u[3, new]
-            self._particles[0, new] = x0 + (self._free_ix[k] + u[1, new]) * res
-            self._particles[1, new] = y0 + (self._free_iy[k] + u[2, new]) * res
-            self._particles[2, new], self._particles[3, new] = np.cos(a), np.sin(a)
-            classify_kernel(self._particles, self._cls, *self.geometry.lookup)
-            self._pooled_fresh = False
+            self._scatter(new, u[:4, new])
             self.n_injected += len(new)
 
     def _update_once(self, rr):
@@ -451,11 +450,11 @@ class RRPF:
             best = best[mass == mass.max()]
         return int(best[min(int(self._tie_u * len(best)), len(best) - 1)])
 
-    def pose_estimate(self):
+    def pose_estimate(self, top1=None):
         """(x m, y m, theta rad in [0, 2 pi)): the score-weighted mean position and circular
         mean heading of the particles of the top-1 class (uniform weights when their scores
-        are all 0)."""
-        mine = self._cls == self.top1()
+        are all 0); ``top1``: that class when the caller has it already."""
+        mine = self._cls == (self.top1() if top1 is None else top1)
         x, y, c, s, score = self._particles[:, mine]
         w = score if score.sum() > 0 else np.ones_like(score)
         theta = math.atan2(float(w @ s), float(w @ c)) % (2 * math.pi)

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from egoloc.experiments import train
 from egoloc.experiments.common import claim_output, make_robot, pose_error_stats, stream
 from egoloc.fileio import write_csv, write_json
+from egoloc.workspace.motion import angle_gap
 
 PACE_EPISODES = 50    # the walk says how long it will take after this many episodes
 PAPER = {"top1": 69.2, "top1_visited": 78.2, "top1_not_visited": 65.1, "distance_m": 4598.3}
@@ -163,8 +164,7 @@ def _experienced(pose, seen, tree, cfg):
     idx = tree.query_ball_point(pose[:2], cfg.near_m)
     if not idx:
         return False
-    diff = np.abs((seen[idx, 2] - pose[2] + np.pi) % (2 * np.pi) - np.pi)
-    return bool((diff <= np.radians(cfg.near_deg)).any())
+    return bool((angle_gap(seen[idx, 2], pose[2]) <= np.radians(cfg.near_deg)).any())
 
 
 def _plot_path(viz, ws, path, cfg, file):

@@ -28,7 +28,7 @@ import numpy as np
 from egoloc.fileio import ArtifactError, check_output_dir, read_config
 from egoloc.labels import (ADE20K150, ADE20K150_OF, ADE20K150_SIZE, LABEL_ID, LABELS, MPCAT40,
                            MPCAT40_SIZE)
-from egoloc.workspace.motion import MotionNoise, clearance_table, wrap_angle
+from egoloc.workspace.motion import MotionNoise, angle_gap, clearance_table, wrap_angle
 from egoloc.workspace.render import Camera
 from egoloc.workspace.world import RASTER_M, FreeSpace
 
@@ -336,8 +336,7 @@ class RecordedWorkspace(FreeSpace):
         if not d <= step / 2 + 1e-9:
             return -1
         frames = np.nonzero(self._at == i)[0]
-        gap = lambda h: np.round(np.minimum(wrap_angle(h - self.poses[frames, 2]),
-                                            wrap_angle(self.poses[frames, 2] - h)), 9)
+        gap = lambda h: np.round(angle_gap(self.poses[frames, 2], h), 9)
         dh = gap(pose[2])
         tie = gap(towards) if towards is not None else np.zeros(len(frames))
         best = int(np.lexsort((tie, dh))[0])

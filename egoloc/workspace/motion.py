@@ -163,3 +163,9 @@ class MotionNoise:
 def wrap_angle(theta):
     """Angle(s) wrapped into [0, 2 pi)."""
     return np.mod(theta, 2 * np.pi)
+
+
+def angle_gap(a, b):
+    """Unsigned difference(s) of angles a and b (rad), in [0, pi]."""
+    d = np.mod(np.asarray(a, np.float64) - b, 2 * np.pi)
+    return np.minimum(d, 2 * np.pi - d)
