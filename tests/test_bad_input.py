@@ -218,9 +218,12 @@ def test_concurrent_writers_and_failures_leave_no_temporary_files(tmp_path):
 
 def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # SIGINT back to its default in the child: a suite started in the background of a
+    # non-interactive shell inherits it ignored, and Python then raises no KeyboardInterrupt
     proc = subprocess.Popen([sys.executable, "-m", "egoloc", "dataset", "ws801", "--train",
                              "200000", "--root", str(tmp_path)], stderr=subprocess.PIPE,
-                            stdout=subprocess.PIPE, env=env, text=True)
+                            stdout=subprocess.PIPE, env=env, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # wait until the bar shows a finished chunk: the kernels are compiled by then (a Ctrl-C
     # that lands inside Numba's compiler callbacks is swallowed there, see the notes)
     deadline = time.time() + 180
