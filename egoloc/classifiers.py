@@ -69,10 +69,11 @@ def save(clf, path, provenance):
     return clf.save(path, provenance)
 
 
-def load(workspace, classifier, classes="grid", root="runs/train"):
+def load(workspace, classifier, classes="grid", root="runs/train", dataset_checksum=None):
     """The classifier saved by ``egoloc train``, verified: intact, and made for this
-    workspace, place partition and simulator version (``ArtifactError`` names the command that
-    rebuilds it). Its ``checksum_`` identifies it to the planners trained on it."""
+    workspace, place partition and simulator version (and from the dataset of that checksum,
+    when given); ``ArtifactError`` names the command that rebuilds it. Its ``checksum_``
+    identifies it to the planners trained on it, ``provenance_`` is its file's header."""
     from egoloc.workspace.world import SIM_VERSION
     _check(classifier)
     path = model_path(workspace, classifier, classes, root)
@@ -84,6 +85,8 @@ def load(workspace, classifier, classes="grid", root="runs/train"):
                                 f"`{rebuild}` first")
     from egoloc.workspace.frames import key
     expect = {"workspace": key(workspace), "classes": classes, "sim_version": SIM_VERSION}
+    if dataset_checksum is not None:
+        expect["dataset_checksum"] = dataset_checksum
     if classifier == "gcn":
         from egoloc.gcn import GCNClassifier
         return GCNClassifier.load(path, expect, rebuild)

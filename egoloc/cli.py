@@ -19,12 +19,13 @@ from egoloc.experiments.policy_study import StudyConfig
 from egoloc.experiments.table1 import Table1Config
 from egoloc.experiments.train import TrainConfig
 from egoloc.fileio import check_output, check_output_dir
+from egoloc.jobs import MAX_JOBS
 
 DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
 # (lowest, highest) value of each kind of integer option; a seed seeds a generator and is
 # never a loop count, an episode index is checked against the run it replays
 LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
-          "epochs": (1, 1000), "jobs": (1, 256), "index": (0, 999_999)}
+          "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
         "n_kidnappings": "episodes",

@@ -229,6 +229,6 @@ class GCNClassifier:
         except (KeyError, TypeError, ValueError, RuntimeError) as e:
             raise ArtifactError(f"{path} holds an inconsistent GCN ({type(e).__name__}); "
                                 f"{remedy}") from None
-        clf.checksum_ = meta["checksum"]
+        clf.checksum_, clf.provenance_ = meta["checksum"], meta["config"]
         return clf
 

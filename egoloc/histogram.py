@@ -105,5 +105,5 @@ class HistogramClassifier:
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise ArtifactError(f"{path} holds an inconsistent histogram model ({e}); "
                                 f"{remedy}") from None
-        clf.checksum_ = meta["checksum"]
+        clf.checksum_, clf.provenance_ = meta["checksum"], meta["config"]
         return clf

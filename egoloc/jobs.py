@@ -10,18 +10,22 @@ results. Backends:
   once torch is loaded); default ``jobs`` = the machine's core count; ``jobs=1`` runs in this
   process (for debugging);
 - ``dask``: ``scheduler`` (``tcp://HOST:PORT``, or the environment variable
-  ``EGOLOC_SCHEDULER``) names a running Dask scheduler; the same jobs are submitted to it.
+  ``EGOLOC_SCHEDULER`` when neither is given) names a running Dask scheduler; the same jobs
+  are submitted to it.
 
-Threads: every job runs torch on one thread (so a GCN's sums are added in one order and its
-weights do not depend on the number of jobs) and Numba on cores // jobs threads locally, one
+Threads: every job runs torch and BLAS on one thread (so sums are added in one order and
+results do not depend on the number of jobs) and Numba on cores // jobs threads locally, one
 on Dask (whose workers run as many tasks at once as they have threads); Numba's parallel
-kernels give the same results on any number of threads. Jobs x threads never exceed the
-cores. A worker that dies fails the run with a message naming the job; callers write their
-outputs only after every job has returned, so nothing is half-written.
+kernels give the same results on any number of threads. With no more jobs than cores, jobs x
+threads never exceed the cores. A worker that dies fails the run with a message naming the
+unfinished jobs; the run's results are written only after every job has returned, and every
+file (a job's too: a classifier, a planner) is written atomically, so nothing is half-written,
+also when Ctrl-C stops the workers.
 """
 from __future__ import annotations
 
 import os
+import re
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
@@ -47,20 +51,54 @@ def set_threads(numba_threads):
     set_num_threads(max(1, min(numba_threads, numba_config.NUMBA_NUM_THREADS)))
 
 
-def _ignore_interrupts():
-    """Local workers leave Ctrl-C to the parent, which stops them (no tracebacks of theirs)."""
+class _Stopped(BaseException):
+    """Raised in a local worker's job by the parent's SIGTERM, so that the job's atomic
+    writes remove their temporary files before the worker exits."""
+
+
+_in_job = False
+
+
+def _on_sigterm(signum, frame):
+    if _in_job:
+        raise _Stopped
+    os._exit(128 + signum)
+
+
+def _worker_signals():
+    """Local workers leave Ctrl-C to the parent, which stops them with SIGTERM (no tracebacks
+    of theirs, no temporary files left)."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def _call(fn, args, numba_threads):
     """A job as a worker runs it: threads set, then fn(*args)."""
+    global _in_job
+    from threadpoolctl import threadpool_limits
     set_threads(numba_threads)
-    return fn(*args)
+    _in_job = True
+    try:
+        with threadpool_limits(1, user_api="blas"):
+            return fn(*args)
+    except _Stopped:
+        os._exit(143)
+    finally:
+        _in_job = False
 
 
 class JobError(RuntimeError):
     """A job that could not finish because its worker died; the message names the job."""
+
+
+def _died(who, lost, jobs, name):
+    """JobError's message: which jobs a dead worker left unfinished (a local pool cannot tell
+    which of the jobs in flight killed it)."""
+    shown = ", ".join(f"{i} {name(jobs[i])}".rstrip() for i in lost[:3])
+    more = f" and {len(lost) - 3} more" if len(lost) > 3 else ""
+    return (f"{who} died; unfinished job{'s' if len(lost) != 1 else ''}: {shown}{more}. "
+            "The run's results were not written; files that finished jobs wrote are kept")
 
 
 class Runner:
@@ -70,10 +108,20 @@ class Runner:
 
     def __init__(self, jobs=None, scheduler=None):
         self._pool = None
-        self.scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
-        if jobs is not None and not 1 <= int(jobs) <= MAX_JOBS:
-            raise ValueError(f"--jobs must be an integer in 1..{MAX_JOBS}, got {jobs}")
-        self.jobs = cores() if jobs is None else int(jobs)
+        if jobs is not None and scheduler:
+            raise ValueError("--jobs and --scheduler exclude each other: the jobs run either "
+                             "on local workers or on the Dask cluster")
+        if jobs is None and not scheduler:
+            scheduler = os.environ.get(SCHEDULER_ENV) or None
+        if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int)
+                                 or not 1 <= jobs <= MAX_JOBS):
+            raise ValueError(f"--jobs must be an integer in 1..{MAX_JOBS}, got {jobs!r}")
+        if scheduler and not re.fullmatch(r"[a-z]+://[^\s/]+", scheduler):
+            raise ValueError(f"a Dask scheduler address is PROTOCOL://HOST:PORT, e.g. "
+                             f"tcp://10.0.0.5:8786 (--scheduler or ${SCHEDULER_ENV}), "
+                             f"got {scheduler!r}")
+        self.scheduler = scheduler
+        self.jobs = cores() if jobs is None else jobs
         if self.scheduler:
             try:
                 import distributed  # noqa: F401
@@ -140,7 +188,7 @@ class Runner:
         import weakref
         if self._pool is None:
             self._pool = ProcessPoolExecutor(self.jobs, mp_context=mp.get_context("spawn"),
-                                             initializer=_ignore_interrupts)
+                                             initializer=_worker_signals)
             weakref.finalize(self, self._pool.shutdown, cancel_futures=True)
         threads = max(1, cores() // self.jobs)
         futures = {self._pool.submit(_call, fn, job, threads): i for i, job in enumerate(jobs)}
@@ -150,12 +198,9 @@ class Runner:
                 out[futures[f]] = f.result()
                 bar.update(bar.sizes[futures[f]])
         except BrokenProcessPool:
-            lost = [i for f, i in futures.items() if not f.done() or f.exception()]
-            first = min(lost) if lost else 0
+            lost = sorted(i for f, i in futures.items() if not f.done() or f.exception())
             self._pool = None                   # a broken pool takes no more jobs
-            raise JobError(f"a worker process died while running job {first} "
-                           f"{name(jobs[first])}".rstrip() + f" ({len(lost)} job(s) lost); "
-                           "nothing was written") from None
+            raise JobError(_died("a worker process", lost, jobs, name)) from None
         except BaseException:                   # Ctrl-C, or a job's own error
             self.close(kill=True)
             raise
@@ -163,7 +208,12 @@ class Runner:
 
     def _dask(self, fn, jobs, name, bar):
         from distributed import Client, KilledWorker, as_completed as dask_completed
-        with Client(self.scheduler) as client:
+        try:
+            client = Client(self.scheduler, timeout="20s")
+        except (OSError, TimeoutError) as e:
+            raise ValueError(f"cannot reach the Dask scheduler at {self.scheduler} (--scheduler "
+                             f"or ${SCHEDULER_ENV}): {e}") from None
+        with client:
             futures = [client.submit(_call, fn, job, 1, pure=False) for job in jobs]
             index = {f.key: i for i, f in enumerate(futures)}
             out = [None] * len(jobs)
@@ -171,12 +221,11 @@ class Runner:
                 for f in dask_completed(futures):
                     out[index[f.key]] = f.result()
                     bar.update(bar.sizes[index[f.key]])
-            except KilledWorker:
-                lost = [index[f.key] for f in futures if f.status != "finished"]
-                first = lost[0] if lost else 0
-                raise JobError(f"a Dask worker died while running job {first} "
-                               f"{name(jobs[first])}".rstrip() + "; nothing was written"
-                               ) from None
+            except KilledWorker as e:
+                task = getattr(e, "task", None)
+                lost = ([index[task]] if task in index else
+                        sorted(index[f.key] for f in futures if f.status != "finished"))
+                raise JobError(_died("a Dask worker", lost, jobs, name)) from None
             finally:
                 client.cancel([f for f in futures if not f.done()])
         return out

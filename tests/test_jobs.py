@@ -1,12 +1,17 @@
 """The one job runner: results in order on every backend, a dead worker named, and Table 1
 byte-identical whether it runs in this process, on 2 local workers or on a 2-worker Dask
 cluster."""
+import json
+import multiprocessing as mp
 import os
+import time
+from dataclasses import replace
 
 import pytest
 
-from egoloc import dataset
-from egoloc.experiments import table1
+from egoloc import dataset, jobs
+from egoloc.experiments import table1, train
+from egoloc.fileio import atomic
 from egoloc.jobs import JobError, Runner
 
 
@@ -29,15 +34,48 @@ def test_results_come_back_in_the_order_of_the_jobs():
 
 
 def test_a_worker_that_dies_fails_the_run_naming_the_job():
-    with pytest.raises(JobError, match=r"died while running job 1 \(x=1\)"):
+    with pytest.raises(JobError, match=r"died; unfinished jobs?: .*1 \(x=1\)"):
         Runner(2).map(_die, [(0,), (1,), (2,)], progress=False, name=lambda j: f"(x={j[0]})")
 
 
+def _write_slowly(path, started):
+    with atomic(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write("half")
+        open(started, "w").close()
+        time.sleep(120)
+
+
+def _stopped_worker(path, started):
+    jobs._worker_signals()                    # as a local worker is set up
+    jobs._call(_write_slowly, (path, started), 1)
+
+
+def test_a_worker_stopped_in_a_job_leaves_no_temporary_file(tmp_path):
+    started = tmp_path / "started"
+    worker = mp.get_context("spawn").Process(target=_stopped_worker,
+                                             args=(str(tmp_path / "model.npz"), str(started)))
+    worker.start()
+    deadline = time.time() + 120
+    while not started.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    worker.terminate()                        # what Runner.close(kill=True) sends
+    worker.join(60)
+    assert worker.exitcode == 143
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["started"]
+
+
 def test_bad_runner_settings_are_refused(monkeypatch):
-    with pytest.raises(ValueError, match="1..256"):
-        Runner(0)
+    for bad in (0, 1.7, 300, True):
+        with pytest.raises(ValueError, match="1..256"):
+            Runner(bad)
+    with pytest.raises(ValueError, match="exclude each other"):
+        Runner(2, "tcp://127.0.0.1:1")
+    with pytest.raises(ValueError, match="PROTOCOL://HOST:PORT"):
+        Runner(scheduler="127.0.0.1 8786")
     monkeypatch.setenv("EGOLOC_SCHEDULER", "tcp://127.0.0.1:1")
     assert Runner().scheduler == "tcp://127.0.0.1:1"
+    assert Runner(1).scheduler is None and Runner(1).in_process   # an explicit --jobs wins
 
 
 TINY = table1.Table1Config(workspaces=("ws806",), n_train_views=900, n_test_views=100,
@@ -68,8 +106,20 @@ def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, 
 def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     first = _table1(tmp_path, Runner(1))
     out = tmp_path / "table1"
-    import json
     again = _table1(tmp_path, Runner(1))
     timing = json.loads((out / "timing.json").read_text())["jobs"]
     assert all(p.get("reused") for p in timing["planners"])
     assert again == first                      # the same results from the reused files
+    # a classifier is reused only when its own file says it was made with these settings
+    # from this dataset, and its run completed
+    tcfg = table1._train_config(TINY, "ws806", "gcn")
+    root, folder = str(tmp_path / "train"), tmp_path / "train" / "ws806-gcn"
+    ds = dataset.get(tcfg.dataset_config(), root=str(tmp_path / "data"), progress=False)
+    assert train.finished(tcfg, root, ds.checksum)["n_train"] == 900
+    assert train.finished(tcfg, root, "0" * 64) is None          # another dataset
+    (folder / "config.json").write_text(json.dumps({"epochs": 7}))  # a killed --force retrain
+    assert train.finished(tcfg, root, ds.checksum) is not None    # the model file decides
+    other = table1._train_config(replace(TINY, n_test_views=99), "ws806", "gcn")
+    assert train.finished(other, root, ds.checksum) is None      # other settings
+    (folder / "metrics.json").unlink()                            # the run did not complete
+    assert train.finished(tcfg, root, ds.checksum) is None

@@ -2,7 +2,6 @@
 kidnapping is measured from the first viewpoint after the teleport."""
 import csv
 
-import numpy as np
 import pytest
 
 from egoloc.experiments import kidnap, train

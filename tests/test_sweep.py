@@ -54,6 +54,15 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     # runs that differ only in mode and particles share one dataset and one classifier
     assert len(list((out / "tiny" / "train").iterdir())) == 1
     assert len(list((out / "tiny" / "data" / "ws806").iterdir())) == 1
+    # a run of another version, or one whose last files are missing, is run again
+    first, second = (out / "tiny" / "runs" / rows[0]["run"], out / "tiny" / "runs" / rows[1]["run"])
+    metrics = json.loads((first / "metrics.json").read_text())
+    metrics["version"]["sim_version"] -= 1
+    (first / "metrics.json").write_text(json.dumps(metrics))
+    (second / "table1.md").unlink()
+    capsys.readouterr()
+    assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 0
+    assert "4 of 4 runs finished (2 now)" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("text, says", [
@@ -62,7 +71,12 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     ('name = "x"\n[grid]\nmode = ["sideways"]\n', "mode 'sideways' is not one of"),
     ('name = "x"\n[fixed]\nworkspace = "ws999"\n', "unknown workspace 'ws999'"),
     ('name = "x"\n[grid\n', "is not valid TOML"),
-    ('[grid]\nmode = ["single"]\n', "\"name\" must be a folder name")])
+    ('[grid]\nmode = ["single"]\n', "\"name\" must be a folder name"),
+    ('name = "x"\n[grids]\nmode = ["single"]\n', "unknown key(s) grids"),
+    ('name = "x"\n[grid]\ncell_m = [2.0, 0.0]\n', "cell_m must be a number > 0"),
+    ('name = "x"\n[fixed]\nnoise_level = "1"\n', "noise_level must be a number in 0..4"),
+    ('name = "x"\n[fixed]\nn_particles = 1.5\n', "n_particles must be an integer >= 1"),
+    ('name = "x"\n[fixed]\nseed = -1\n', "seed must be an integer >= 0")])
 def test_a_bad_sweep_config_is_one_line(tmp_path, capsys, text, says):
     path = tmp_path / "bad.toml"
     path.write_text(text)

@@ -45,6 +45,18 @@ def planner_path(table1_dir, ws_name, clf_name):
     return os.path.join(table1_dir, "planners", f"{key(ws_name)}-{clf_name}.npz")
 
 
+def settings_differ(saved, config, ignore=()):
+    """The fields in which ``saved`` (a dict, as read from JSON) differs from ``config`` (a
+    dataclass), ``ignore`` aside; a field that ``saved`` lacks, added since, counts as its
+    default."""
+    import json
+    from dataclasses import asdict, fields
+    new = json.loads(json.dumps(asdict(config)))
+    defaults = json.loads(json.dumps({f.name: f.default for f in fields(config)}, default=str))
+    return [k for k in sorted(set(saved) | set(new))
+            if k not in ignore and saved.get(k, defaults.get(k)) != new.get(k)]
+
+
 def claim_output(out, config, force=False, ignore=()):
     """Make sure folder ``out`` may take the results of ``config`` (a dataclass): it must be
     writable, and results already there must have been made with the same settings (fields in
@@ -57,9 +69,7 @@ def claim_output(out, config, force=False, ignore=()):
     path = os.path.join(out, "config.json")
     if force or not os.path.exists(path):
         return
-    from dataclasses import fields
     new = json.loads(json.dumps(asdict(config)))
-    defaults = json.loads(json.dumps({f.name: f.default for f in fields(config)}, default=str))
     try:
         with open(path) as f:
             old = json.load(f)
@@ -67,8 +77,7 @@ def claim_output(out, config, force=False, ignore=()):
         old = None
     if not isinstance(old, dict):
         raise ArtifactError(f"{path} is damaged; pass --force to replace the results in {out}")
-    differ = [k for k in sorted(set(old) | set(new))      # a field added since: its default
-              if k not in ignore and old.get(k, defaults.get(k)) != new.get(k)]
+    differ = settings_differ(old, config, ignore)
     if differ:
         shown = ", ".join(f"{k}={old.get(k)!r} (now {new.get(k)!r})" for k in differ[:3])
         raise ArtifactError(f"{out} holds results made with other settings: {shown}; pass "

@@ -20,16 +20,17 @@ second-best Q of each decision (how sure the planner is of its choice).
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.episode import TABLE1_ACTIONS
-from egoloc.experiments.common import (load_planner, make_robot, mcnemar_p,
+from egoloc.experiments.common import (load_planner, mcnemar_p,
                                        claim_output, planner_path, results_version, start_poses,
                                        stream, wilson)
 from egoloc.fileio import write_json, write_text
+from egoloc.experiments import table1
 from egoloc.experiments.table1 import Table1Config
 from egoloc.planner import NNQPlanner
 
@@ -102,9 +103,8 @@ def _run(robot, mode, starts, seed, name, learn=False):
 
 def _job(cfg, clf_name, policy, runs_root, table1_dir, t1):
     """Validation results of one (classifier, policy); retrains the planner when asked. The
-    robot is Table 1's (``t1``: its particles and episode length)."""
-    robot = make_robot(cfg.workspace, clf_name, TABLE1_ACTIONS, t1.n_particles, t1.n_cycles,
-                       seed=cfg.seed, runs_root=runs_root)
+    robot is Table 1's (``t1``: its particles, episode length, noise and place grid)."""
+    robot = table1.robot_of(replace(t1, seed=cfg.seed), cfg.workspace, clf_name, runs_root)
     n_actions, n_classes = len(TABLE1_ACTIONS), robot.places.n_classes
     mode = "active"
     if policy in ("single", "passive"):

@@ -26,7 +26,7 @@ import hashlib
 import itertools
 import json
 import os
-from dataclasses import asdict, fields, replace
+from dataclasses import fields, replace
 
 from egoloc.experiments.table1 import Table1Config
 from egoloc.fileio import read_config, write_csv, write_json
@@ -42,6 +42,10 @@ def load_spec(path):
     spec = read_config(path)
     if not isinstance(spec, dict):
         raise ValueError(f"{path}: a sweep config is a table of name, grid and fixed")
+    unknown = sorted(set(spec) - {"name", "grid", "fixed"})
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {', '.join(unknown)}; a sweep config has "
+                         f"name, [grid] and [fixed]")
     name = spec.get("name")
     if not isinstance(name, str) or not name or os.sep in name or name.startswith("."):
         raise ValueError(f"{path}: \"name\" must be a folder name, got {name!r}")
@@ -73,6 +77,8 @@ def load_spec(path):
             config_of(run)
         except TypeError as e:
             raise ValueError(f"{path}: a setting has the wrong type ({e})") from None
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
     for name in {r["workspace"] for r in runs(spec)}:
         workspace.load(name)
     return spec
@@ -110,13 +116,18 @@ def _training_root(out, config):
 
 
 def _finished(folder, config):
-    """Whether ``folder`` holds the complete results of ``config``."""
+    """Whether ``folder`` holds the complete results of ``config`` made by this simulator and
+    method version (table1.md is the last file a run writes)."""
+    from egoloc.experiments.common import results_version, settings_differ
     try:
         with open(os.path.join(folder, "config.json")) as f:
             saved = json.load(f)
-        return (os.path.exists(os.path.join(folder, "metrics.json"))
-                and saved == json.loads(json.dumps(asdict(config))))
-    except (OSError, ValueError):
+        with open(os.path.join(folder, "metrics.json")) as f:
+            version = json.load(f).get("version")
+        return (os.path.exists(os.path.join(folder, "timing.json"))
+                and os.path.exists(os.path.join(folder, "table1.md"))
+                and version == results_version() and not settings_differ(saved, config))
+    except (OSError, ValueError, AttributeError):
         return False
 
 
@@ -159,15 +170,18 @@ def run(spec, out_root="runs/sweep", runner=None, force=False, progress=True):
     out = os.path.join(out_root, spec["name"])
     runner = runner or Runner()
     todo = [(r, config_of(r)) for r in runs(spec)]
-    done_now = 0
+    done_now, retrained = 0, set()
     for i, (r, config) in enumerate(todo):
         folder = os.path.join(out, "runs", run_id(r))
         if _finished(folder, config) and not force:
             continue
         if progress:
             print(f"sweep {spec['name']}: run {i + 1}/{len(todo)} {run_id(r)}", flush=True)
-        table1.run(config, out=folder, data_root=os.path.join(out, "data"),
-                   runs_root=_training_root(out, config), force=force, runner=runner)
+        root = _training_root(out, config)
+        # --force retrains a shared classifier once, for the first run that uses it
+        table1.run(config, out=folder, data_root=os.path.join(out, "data"), runs_root=root,
+                   force=force and root not in retrained, runner=runner)
+        retrained.add(root)
         done_now += 1
         _write(out, spec)
     _write(out, spec)

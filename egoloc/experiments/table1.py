@@ -52,10 +52,24 @@ class Table1Config:
     bin_deg: float = 30.0
 
     def __post_init__(self):
-        for name in ("n_train_views", "n_test_views", "n_test_episodes", "n_particles",
-                     "n_cycles"):
-            if getattr(self, name) is not None and getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        from egoloc.workspace.noise import MAX_LEVEL
+        lowest = {"n_train_views": 1, "n_test_views": 1, "n_train_episodes": 0,
+                  "n_test_episodes": 1, "n_particles": 1, "n_cycles": 1, "seed": 0}
+        for name, lo in lowest.items():
+            value = getattr(self, name)
+            if name == "n_train_views" and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
+        if self.seed >= 2 ** 32:
+            raise ValueError(f"seed must be below 2^32, got {self.seed}")
+        for name, ok, allowed in (
+                ("noise_level", lambda v: 0 <= v <= MAX_LEVEL, f"in 0..{MAX_LEVEL:g}"),
+                ("cell_m", lambda v: 0 < v <= 1000, "> 0 and <= 1000 (m)"),
+                ("bin_deg", lambda v: 0 < v <= 360, "> 0 and <= 360 (deg)")):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
+                raise ValueError(f"{name} must be a number {allowed}, got {value!r}")
         if len(set(self.workspaces)) != len(self.workspaces):
             raise ValueError(f"workspaces must not repeat, got {', '.join(self.workspaces)}")
 
@@ -97,12 +111,14 @@ def robot_of(cfg, ws_name, clf_name, runs_root):
                       bin_deg=bin_deg)
 
 
-def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, force=False):
-    """Train one classifier of one workspace (its dataset is built); returns its metrics. A
-    classifier already trained with exactly these settings is reused unless ``force``."""
+def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, dataset_checksum,
+                    force=False):
+    """Train one classifier of one workspace (its dataset, of that checksum, is built);
+    returns its metrics. A classifier already trained with exactly these settings on that
+    dataset is reused unless ``force``."""
     from egoloc.experiments import train
     tcfg = _train_config(cfg, ws_name, clf_name)
-    if not force and (saved := train.finished(tcfg, runs_root)) is not None:
+    if not force and (saved := train.finished(tcfg, runs_root, dataset_checksum)) is not None:
         return saved
     return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force)
 
@@ -355,13 +371,13 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
             claim_output(classifiers.run_dir(ws, clf, root=runs_root),
                          _train_config(config, ws, clf), force)
     t0 = time.perf_counter()
-    for ws in config.workspaces:
-        dataset.get(_train_config(config, ws, config.classifiers[0]).dataset_config(),
-                    root=data_root, runner=runner)
+    checksum = {ws: dataset.get(_train_config(config, ws, config.classifiers[0])
+                                .dataset_config(), root=data_root, runner=runner).checksum
+                for ws in config.workspaces}
     pairs = [(ws, clf) for ws in config.workspaces for clf in config.classifiers]
     named = lambda job: f"({job[1]}, {job[2]})"
-    clf_metrics = runner.map(_classifier_job, [(config, ws, clf, data_root, runs_root, force)
-                                               for ws, clf in pairs],
+    clf_metrics = runner.map(_classifier_job, [(config, ws, clf, data_root, runs_root,
+                                                checksum[ws], force) for ws, clf in pairs],
                              desc="classifiers", name=named)
     planners = runner.map(_planner_job, [(config, ws, clf, runs_root, out) for ws, clf in pairs
                                          if "active" in config.modes],

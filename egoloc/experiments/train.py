@@ -52,6 +52,9 @@ def run(config, root="runs/train", data_root="data", progress=True, force=False,
     claim_output(classifiers.run_dir(config.workspace, config.classifier, config.classes, root),
                  config, force)
     check_output_dir(data_root, "dataset folder")
+    out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
+    if os.path.exists(os.path.join(out, "metrics.json")):   # ``finished`` reads it as "done"
+        os.remove(os.path.join(out, "metrics.json"))
     ds = dataset.get(config.dataset_config(), root=data_root, progress=progress, runner=runner)
     n_classes = ds.places.n_classes
     t0 = time.perf_counter()
@@ -65,7 +68,6 @@ def run(config, root="runs/train", data_root="data", progress=True, force=False,
                "n_train": len(ds.train), "n_test": len(ds.test),
                "top1": acc[1], "top5": acc[5], "chance": 1.0 / n_classes,
                "train_seconds": train_s}
-    out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     classifiers.save(clf, classifiers.model_path(config.workspace, config.classifier,
                                                  config.classes, root),
                      {**classifiers.provenance(config.workspace, config.classes, ds.checksum),
@@ -81,26 +83,22 @@ def ensure(workspace, classifier, seed=0, root="runs/train"):
         run(TrainConfig(workspace, classifier, seed=seed), root=root)
 
 
-def finished(config, root="runs/train"):
-    """The metrics of a classifier trained with exactly ``config`` under ``root`` whose model
-    loads (verified), else None."""
+def finished(config, root="runs/train", dataset_checksum=None):
+    """The metrics of the classifier under ``root`` if its model file (verified) says it was
+    trained with ``config`` (and on the dataset of ``dataset_checksum``, when given) and its
+    run completed, else None."""
     import json
-    from dataclasses import fields
+    from egoloc.experiments.common import settings_differ
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     try:
-        with open(os.path.join(out, "config.json")) as f:
-            saved = json.load(f)
-        # a field added since the classifier was saved: it was trained with its default
-        saved = {f.name: saved.get(f.name, f.default) for f in fields(config)}
-        same = saved == json.loads(json.dumps(asdict(config)))
-        with open(os.path.join(out, "metrics.json")) as f:
-            metrics = json.load(f)
-        if same:
-            classifiers.load(config.workspace, config.classifier, config.classes, root)
-            return metrics
+        clf = classifiers.load(config.workspace, config.classifier, config.classes, root,
+                               dataset_checksum)
+        if settings_differ(clf.provenance_.get("train_config") or {}, config):
+            return None
+        with open(os.path.join(out, "metrics.json")) as f:   # written last by ``run``
+            return json.load(f)
     except (OSError, ValueError):
-        pass
-    return None
+        return None
 
 
 def main(config, root="runs/train", data_root="data", force=False):
