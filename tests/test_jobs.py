@@ -108,7 +108,7 @@ def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     out = tmp_path / "table1"
     again = _table1(tmp_path, Runner(1))
     timing = json.loads((out / "timing.json").read_text())["jobs"]
-    assert all(p.get("reused") for p in timing["planners"])
+    assert all(p.get("reused") for p in timing["planners"] + timing["classifiers"])
     assert again == first                      # the same results from the reused files
     # a classifier is reused only when its own file says it was made with these settings
     # from this dataset, and its run completed

@@ -119,7 +119,7 @@ def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, dataset_checks
     from egoloc.experiments import train
     tcfg = _train_config(cfg, ws_name, clf_name)
     if not force and (saved := train.finished(tcfg, runs_root, dataset_checksum)) is not None:
-        return saved
+        return {**saved, "train_seconds": 0.0, "reused": True}
     return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force)
 
 
@@ -390,7 +390,8 @@ def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="r
                                       name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}..)")
             for r in block]
     timing = {"classifiers": [{k: m.pop(k) for k in ("workspace", "classifier",
-                                                      "train_seconds")} for m in clf_metrics],
+                                                      "train_seconds", "reused") if k in m}
+                              for m in clf_metrics],
               "planners": [p[1] for p in planners],
               "test_episodes_seconds": time.perf_counter() - t_test}
     for m, t in zip(clf_metrics, timing["classifiers"]):
