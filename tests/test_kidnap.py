@@ -35,7 +35,13 @@ def test_kidnappings_replay_alike_and_count_from_the_teleport(runs, monkeypatch)
                                   progress=False)
         with open(f"{out}/trials.csv") as f:
             outs.append(list(csv.DictReader(f)))
-    assert outs[0] == outs[1] and len(outs[0]) == 4 * 6
+    assert outs[0] == outs[1]
+    for name in kidnap.variants(cfg):         # trials 0, 1, ... until 6 kidnappings (or the cap)
+        mine = [r for r in outs[0] if r["variant"] == name]
+        assert [int(r["trial"]) for r in mine] == list(range(len(mine)))
+        kidnapped = sum(r["converged_after"] != "" for r in mine)
+        capped = len(mine) == kidnap.MAX_TRIALS * 6
+        assert (kidnapped == 6 and mine[-1]["converged_after"] != "") or capped
     assert results == kidnap.summary(outs[0], cfg)
     # a recovery is counted at the first correct viewpoint after the teleport: replay one
     # trial by hand and record every top-1 of the recovery walk

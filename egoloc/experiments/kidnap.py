@@ -4,8 +4,10 @@ One trial: the robot starts at a random free pose with a fresh filter and walks 
 walk's action set and dead-end escape, random actions) until the filter has converged — its
 top-1 right at ``converged_views`` viewpoints in a row, within ``max_views``; then it is
 teleported to a random free pose of another place class without telling the filter, and walks
-on until the top-1 is right again, once (or ``max_views`` viewpoints pass: never). Every variant of the filter runs
-the same trials (same start and kidnap poses, same seeds):
+on until the top-1 is right again, once (or ``max_views`` viewpoints pass: never). A trial
+whose filter never converged has no kidnapping; each variant runs trials 0, 1, 2, ... until
+it has ``n_kidnappings`` kidnappings (at most MAX_TRIALS x that many trials). Trial i is the
+same for every variant (same start and kidnap poses, same seeds):
 
 - ``paper``: the paper's filter, resampling at every view;
 - ``ess``: resampling only when the effective sample size is below min_ess x n;
@@ -25,6 +27,9 @@ from tqdm import tqdm
 
 from egoloc.experiments.common import claim_output, make_robot, stream
 from egoloc.fileio import write_csv, write_json, write_text
+
+
+MAX_TRIALS = 10   # trials per kidnapping asked for, at most (a filter that rarely converges)
 
 
 @dataclass(frozen=True)
@@ -89,8 +94,9 @@ def trial(robot, cfg, index):
 
 
 def summary(rows, cfg):
-    """Per variant: trials, converged, recovered within max_views, and the median and 90th
-    percentile viewpoints to recover (of the recovered), 'never' as a share of converged."""
+    """Per variant: trials, converged (= kidnapped), recovered within max_views, and the
+    median and 90th percentile viewpoints to recover (of the recovered), 'never' as a share
+    of the kidnappings."""
     out = {}
     for name in variants(cfg):
         mine = [r for r in rows if r["variant"] == name]
@@ -108,9 +114,10 @@ def summary(rows, cfg):
 def markdown(results, cfg, wall_s):
     f = lambda v, fmt: "-" if v is None else format(v, fmt)
     lines = [f"# Kidnapped robot on {cfg.workspace} ({cfg.classifier})", "",
-             f"{cfg.n_kidnappings} kidnappings per variant after the filter converged (top-1 "
-             f"right at {cfg.converged_views} viewpoints in a row); viewpoints until the top-1 "
-             f"is right again, within {cfg.max_views}. ESS gate {cfg.min_ess:g} x n, "
+             f"{cfg.n_kidnappings} kidnappings per variant, each after the filter converged "
+             f"(top-1 right at {cfg.converged_views} viewpoints in a row, within "
+             f"{cfg.max_views}; trials that did not converge are counted but not kidnapped); "
+             f"viewpoints until the top-1 is right again, within {cfg.max_views}. ESS gate {cfg.min_ess:g} x n, "
              f"recovery alphas {tuple(cfg.recovery_alpha)}, {cfg.n_particles} particles. "
              f"Wall time {wall_s / 60:.1f} min.", "",
              "| variant | converged | recovered | never (%) | median views | 90th pct views "
@@ -155,10 +162,18 @@ def run(cfg=KidnapConfig(), out=None, runs_root="runs/train", progress=True, for
     rows = []
     for name, kw in variants(cfg).items():
         robot.pf = RRPF(robot.ws, robot.places, cfg.n_particles, seed=cfg.seed, **kw)
-        for i in tqdm(range(cfg.n_kidnappings), desc=f"kidnap {name}", disable=not progress):
+        bar = tqdm(total=cfg.n_kidnappings, desc=f"kidnap {name}", disable=not progress,
+                   unit="kidnapping")
+        kidnapped, i = 0, 0
+        while kidnapped < cfg.n_kidnappings and i < MAX_TRIALS * cfg.n_kidnappings:
             r = trial(robot, cfg, i)
             rows.append({"variant": name, "trial": i,
                          **{k: "" if v is None else v for k, v in r.items()}})
+            if r["converged_after"] is not None:
+                kidnapped += 1
+                bar.update()
+            i += 1
+        bar.close()
     wall = time.perf_counter() - t0
     results = summary(rows, cfg)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
