@@ -209,21 +209,32 @@ def components(cfg):
     return out
 
 
+# Simulator 4's segmentation-noise defaults (its apartments are the current ones), timed beside
+# the current noise; and what each compared world is.
+SIM4_NOISE = {"p_swap": 0.12, "n_blobs": 2.5, "warp_px": 15.0, "structure_scale": 0.6}
+WORLDS = {"current": "current (simulator 5)",
+          "sim4": "simulator 4: the same apartments, its noise",
+          "sim3": "simulator 3's apartments, the current noise"}
+
+
 def world_speeds(cfg, rounds=3):
     """Renderer views/s (one thread), parses/s of perceived views and nodes per map, for the
-    current preset ``cfg.workspace`` and the same preset of simulator 3 (its boxes kept in
-    egoloc/workspace/reference/), timed interleaved round by round with the same kernels."""
+    current preset ``cfg.workspace``, the same with simulator 4's noise, and the same preset
+    of simulator 3 (its boxes kept in egoloc/workspace/reference/), timed interleaved round
+    by round with the same kernels."""
     from egoloc import workspace
     from egoloc.scene_graph import parse
     from egoloc.workspace import SegmentationNoise
     from egoloc.workspace.world import Workspace
-    worlds = {"current": workspace.load(cfg.workspace),
-              "sim3": Workspace(workspace.reference_boxes(3, cfg.workspace), cfg.workspace)}
+    current = workspace.load(cfg.workspace)
+    worlds = {"current": (current, {}), "sim4": (current, SIM4_NOISE),
+              "sim3": (Workspace(workspace.reference_boxes(3, cfg.workspace), cfg.workspace),
+                       {})}
     work = {}
-    for key, ws in worlds.items():
+    for key, (ws, noise_params) in worlds.items():
         poses = ws.sample_free_poses(cfg.n_views, np.random.default_rng(cfg.seed))
         views, ids = ws.render_many(poses, True)
-        noise, rng = SegmentationNoise(), np.random.default_rng(cfg.seed + 1)
+        noise, rng = SegmentationNoise(**noise_params), np.random.default_rng(cfg.seed + 1)
         work[key] = (ws, poses, [noise(v, rng, i) for v, i in zip(views, ids)])
     best = {key: [np.inf, np.inf] for key in worlds}
     for _ in range(rounds):
@@ -336,11 +347,11 @@ def summary_markdown(c):
               f"{lo['entries_per_query']:.0f} -> {hi['entries_per_query']:.0f}, bounded by "
               f"m x posting cap), sparse brute force x{grow('brute_us_per_query'):.0f}, "
               f"scikit-learn x{grow('sklearn_brute_us'):.0f}."]
-    lines += ["", "Simulator 3's apartments against the current ones (same preset, same kernels, "
+    lines += ["", "The current simulator against simulators 4 and 3 (same preset, same kernels, "
               "timed interleaved):", ""]
     lines += md_table(("world", "boxes", "renderer views/s (one thread)", "parses/s (perceived)",
                        "nodes per map (perceived)"),
-                      [(key, v["boxes"], f"{v['render_views_per_s']:.0f}",
+                      [(WORLDS[key], v["boxes"], f"{v['render_views_per_s']:.0f}",
                         f"{v['parses_per_s']:.0f}", f"{v['nodes_per_map']:.1f}")
                        for key, v in c["worlds"].items()])
     lines += ["", "Nodes per ego-map, 500 random views per preset (`nodes.png`):", "",
