@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 SCHEDULER_ENV = "EGOLOC_SCHEDULER"
 MAX_JOBS = 256
+KILL_WAIT_S = 5.0   # how long a stopped worker may take to clean up before SIGKILL
 
 
 def cores():
@@ -56,11 +57,13 @@ class _Stopped(BaseException):
     writes remove their temporary files before the worker exits."""
 
 
-_in_job = False
+_in_job = _stopping = False
 
 
 def _on_sigterm(signum, frame):
-    if _in_job:
+    global _stopping
+    if _in_job and not _stopping:
+        _stopping = True
         raise _Stopped
     os._exit(128 + signum)
 
@@ -82,8 +85,10 @@ def _call(fn, args, numba_threads):
     try:
         with threadpool_limits(1, user_api="blas"):
             return fn(*args)
-    except _Stopped:
-        os._exit(143)
+    except BaseException:
+        if _stopping:          # _Stopped, or what a Numba callback made of it: the job's
+            os._exit(143)      # atomic writes have cleaned up on the way here
+        raise
     finally:
         _in_job = False
 
@@ -136,13 +141,19 @@ class Runner:
         self.close()
 
     def close(self, kill=False):
-        """Stop the local worker processes, if any were started (``kill``: at once, without
-        waiting for the jobs they run)."""
+        """Stop the local worker processes, if any were started (``kill``: now, without
+        waiting for the jobs they run: SIGTERM, so that their atomic writes clean up, then
+        SIGKILL for a worker still alive after KILL_WAIT_S)."""
         pool, self._pool = self._pool, None
         if pool is not None:
             if kill:
-                for process in list(getattr(pool, "_processes", {}).values()):
+                processes = list(getattr(pool, "_processes", {}).values())
+                for process in processes:
                     process.terminate()
+                for process in processes:
+                    process.join(KILL_WAIT_S)
+                    if process.is_alive():
+                        process.kill()
             pool.shutdown(wait=not kill, cancel_futures=True)
 
     def __repr__(self):
