@@ -83,26 +83,28 @@ def label_regions(img, with_comp=True):
     r_row = np.empty(max_runs, np.int64)
     r_u0 = np.empty(max_runs, np.int64)
     r_u1 = np.empty(max_runs, np.int64)
+    r_lab = np.empty(max_runs, np.uint8)
     parent = np.empty(max_runs, np.int64)
     n_runs = 0
     prev0 = prev1 = 0                       # runs [prev0, prev1) belong to the previous row
     for v in range(h):
         row0 = n_runs
+        j0 = prev0                          # the first run above that can still touch one here
         u = 0
         while u < w:
             lab = img[v, u]
             e = u
             while e + 1 < w and img[v, e + 1] == lab:
                 e += 1
-            r_row[n_runs], r_u0[n_runs], r_u1[n_runs] = v, u, e
+            r_row[n_runs], r_u0[n_runs], r_u1[n_runs], r_lab[n_runs] = v, u, e, lab
             parent[n_runs] = n_runs
             # join runs of the row above with the same label touching [u - 1, e + 1]
-            for j in range(prev0, prev1):
-                if r_u1[j] < u - 1:
-                    continue
+            while j0 < prev1 and r_u1[j0] < u - 1:
+                j0 += 1
+            for j in range(j0, prev1):
                 if r_u0[j] > e + 1:
                     break
-                if img[v - 1, r_u0[j]] == lab:
+                if r_lab[j] == lab:
                     a, b = _find(parent, n_runs), _find(parent, j)
                     if a != b:
                         parent[max(a, b)] = min(a, b)
@@ -119,6 +121,7 @@ def label_regions(img, with_comp=True):
             ids[root] = n
             first[n] = r_row[r] * w + r_u0[r]
             n += 1
+        ids[r] = ids[root]          # roots precede their runs: every run gets its region
     label = np.empty(n, np.int64)
     area = np.zeros(n, np.int64)
     bbox = np.empty((n, 4), np.int64)
@@ -127,11 +130,11 @@ def label_regions(img, with_comp=True):
     bbox[:, 2] = -1
     bbox[:, 3] = -1
     for r in range(n_runs):
-        k = ids[_find(parent, r)]
+        k = ids[r]
         v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
         if with_comp:
             comp[v, u0:u1 + 1] = k
-        label[k] = img[v, u0]
+        label[k] = r_lab[r]
         area[k] += u1 - u0 + 1
         bbox[k, 0] = min(bbox[k, 0], u0)
         bbox[k, 1] = min(bbox[k, 1], v)
