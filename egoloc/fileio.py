@@ -84,7 +84,7 @@ def atomic(path):
 def read_config(path, error=None):
     """The object in a JSON (or, for a .toml name, TOML) file; ``error`` (an ArtifactError
     class) says in one line that it cannot be read or parsed."""
-    error = error or ArtifactError
+    error, path = error or ArtifactError, os.fspath(path)
     toml = path.endswith(".toml")
     try:
         if toml:

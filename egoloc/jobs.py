@@ -164,37 +164,42 @@ class Runner:
     def in_process(self):
         return not self.scheduler and self.jobs == 1
 
-    def map(self, fn, jobs, desc=None, name=None, progress=True, size=None, unit="job"):
+    def map(self, fn, jobs, desc=None, name=None, progress=True, size=None, unit="job",
+            done=None):
         """[fn(*job) for job in jobs], run on the backend; ``name(job)`` names a job in errors
         (beside its index), ``size(job)`` is what it adds to the progress bar (in ``unit``s;
-        default 1)."""
+        default 1); ``done(index, result)`` is called here as each job's result arrives."""
         jobs = [tuple(j) for j in jobs]
         name = name or (lambda job: "")
         sizes = [size(j) if size else 1 for j in jobs]
         bar = tqdm(total=sum(sizes), desc=desc, unit=unit, disable=not progress or not jobs)
-        bar.sizes = sizes
+
+        def arrived(i, result):
+            bar.update(sizes[i])
+            if done is not None:
+                done(i, result)
         try:
             if self.scheduler:
-                return self._dask(fn, jobs, name, bar)
+                return self._dask(fn, jobs, name, arrived)
             if self.jobs == 1 or len(jobs) <= 1:
-                return self._here(fn, jobs, bar)
-            return self._local(fn, jobs, name, bar)
+                return self._here(fn, jobs, arrived)
+            return self._local(fn, jobs, name, arrived)
         finally:
             bar.close()
 
-    def _here(self, fn, jobs, bar):
+    def _here(self, fn, jobs, arrived):
         import torch
         before = torch.get_num_threads()
         try:
             out = []
-            for job, n in zip(jobs, bar.sizes):
+            for i, job in enumerate(jobs):
                 out.append(_call(fn, job, cores()))
-                bar.update(n)
+                arrived(i, out[-1])
             return out
         finally:
             torch.set_num_threads(before)
 
-    def _local(self, fn, jobs, name, bar):
+    def _local(self, fn, jobs, name, arrived):
         import multiprocessing as mp
         import weakref
         if self._pool is None:
@@ -207,7 +212,7 @@ class Runner:
         try:
             for f in as_completed(futures):
                 out[futures[f]] = f.result()
-                bar.update(bar.sizes[futures[f]])
+                arrived(futures[f], out[futures[f]])
         except BrokenProcessPool:
             lost = sorted(i for f, i in futures.items() if not f.done() or f.exception())
             self._pool = None                   # a broken pool takes no more jobs
@@ -217,7 +222,7 @@ class Runner:
             raise
         return out
 
-    def _dask(self, fn, jobs, name, bar):
+    def _dask(self, fn, jobs, name, arrived):
         from distributed import Client, KilledWorker, as_completed as dask_completed
         try:
             client = Client(self.scheduler, timeout="20s")
@@ -231,7 +236,7 @@ class Runner:
             try:
                 for f in dask_completed(futures):
                     out[index[f.key]] = f.result()
-                    bar.update(bar.sizes[index[f.key]])
+                    arrived(index[f.key], out[index[f.key]])
             except KilledWorker as e:
                 task = getattr(e, "task", None)
                 lost = ([index[task]] if task in index else

@@ -31,6 +31,10 @@ def test_results_come_back_in_the_order_of_the_jobs():
     with Runner(2) as runner:
         assert runner.map(_square, jobs, progress=False) == [x * x for x in range(12)]
         assert runner.map(_square, jobs[:3], progress=False) == [0, 1, 4]   # same workers
+        arrived = []                          # each result is handed over as it arrives
+        assert runner.map(_square, jobs, progress=False,
+                          done=lambda i, r: arrived.append((i, r))) == [x * x for x in range(12)]
+        assert sorted(arrived) == [(x, x * x) for x in range(12)]
 
 
 def test_a_worker_that_dies_fails_the_run_naming_the_job():

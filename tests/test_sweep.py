@@ -7,6 +7,7 @@ import pytest
 
 from egoloc.cli import main
 from egoloc.experiments import sweep
+from egoloc.jobs import Runner
 
 SPEC = """
 name = "tiny"
@@ -29,18 +30,18 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     out = tmp_path / "sweeps"
     calls = []
     from egoloc.experiments import table1
-    original = table1.run
+    original = table1._write_run
 
-    def interrupted_after_two(config, **kw):
+    def interrupted_after_two(*args):
         if len(calls) == 2:
             raise KeyboardInterrupt
-        calls.append(config)
-        return original(config, **kw)
-    monkeypatch.setattr(table1, "run", interrupted_after_two)
+        calls.append(args)
+        return original(*args)
+    monkeypatch.setattr(table1, "_write_run", interrupted_after_two)
     assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 130
     rows = list(csv.DictReader(open(out / "tiny" / "results.csv")))
     assert len(rows) == 2                       # the two finished runs survive the Ctrl-C
-    monkeypatch.setattr(table1, "run", original)
+    monkeypatch.setattr(table1, "_write_run", original)
     capsys.readouterr()
     assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 0
     assert "4 of 4 runs finished (2 now)" in capsys.readouterr().out
@@ -54,6 +55,16 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     # runs that differ only in mode and particles share one dataset and one classifier
     assert len(list((out / "tiny" / "train").iterdir())) == 1
     assert len(list((out / "tiny" / "data" / "ws806").iterdir())) == 1
+    # a run pooled with the others gives what it gives alone (own dataset and classifier)
+    run = next(r for r in sweep.runs(sweep.load_spec(path))
+               if sweep.run_id(r) == rows[2]["run"])
+    alone = tmp_path / "alone"
+    table1.run(sweep.config_of(run), out=str(alone / "t1"), data_root=str(alone / "data"),
+               runs_root=str(alone / "train"), runner=Runner(1))
+    pooled = out / "tiny" / "runs" / rows[2]["run"]
+    assert (alone / "t1" / "episodes.csv").read_bytes() == (pooled / "episodes.csv").read_bytes()
+    assert (json.loads((alone / "t1" / "metrics.json").read_text())
+            == json.loads((pooled / "metrics.json").read_text()))
     # a run of another version, or one whose last files are missing, is run again
     first, second = (out / "tiny" / "runs" / rows[0]["run"], out / "tiny" / "runs" / rows[1]["run"])
     metrics = json.loads((first / "metrics.json").read_text())

@@ -13,12 +13,15 @@ The config (TOML or JSON)::
 
 Keys: ``workspace``, ``classifier``, ``mode``, and the fields of ``Table1Config`` (seed,
 n_particles, n_cycles, noise_level, cell_m, bin_deg, view and episode counts). Each run is a
-Table 1 of one cell (``table1.run``) in runs/sweep/NAME/runs/<run>/, its jobs on the runner;
-datasets are shared in runs/sweep/NAME/data/ and classifiers in one folder per training
-setting. A run whose folder holds the results of its settings is skipped, so a rerun resumes
-and Ctrl-C loses only the run in flight. After every run, results.csv (one row per finished
-run: its settings, top-1 with its interval, the metric pose errors, the single-view test
-top-1), timing.csv (seconds) and metrics.json (the merged cells) are rewritten.
+Table 1 of one cell in runs/sweep/NAME/runs/<run>/; the jobs of all runs are pooled on the
+runner (``table1.run_many``), so a sweep fills every core or cluster worker. Datasets are
+shared in runs/sweep/NAME/data/ and classifiers in one folder per training setting. A run
+whose folder holds the results of its settings is skipped, and trained classifiers and
+planners are reused, so a rerun resumes: Ctrl-C loses the jobs in flight and the test blocks
+of unfinished runs. As each run finishes, results.csv (one row per finished run: its
+settings, top-1 with its interval, the metric pose errors, the single-view test top-1),
+timing.csv (seconds of each run's own jobs) and metrics.json (the merged cells) are
+rewritten.
 """
 from __future__ import annotations
 
@@ -163,29 +166,28 @@ def _rows(out, spec):
 
 
 def run(spec, out_root="runs/sweep", runner=None, force=False, progress=True):
-    """Every run of ``spec`` not yet finished, one after the other (each one's jobs on
-    ``runner``); returns (finished runs, runs done now)."""
+    """Every run of ``spec`` not yet finished, their jobs pooled on ``runner``
+    (``table1.run_many``: all datasets, then all classifiers, all planners, all test blocks);
+    results.csv is rewritten as each run finishes. Returns (finished runs, runs done now)."""
     from egoloc.experiments import table1
     from egoloc.jobs import Runner
     out = os.path.join(out_root, spec["name"])
-    runner = runner or Runner()
     todo = [(r, config_of(r)) for r in runs(spec)]
-    done_now, retrained = 0, set()
-    for i, (r, config) in enumerate(todo):
-        folder = os.path.join(out, "runs", run_id(r))
-        if _finished(folder, config) and not force:
-            continue
+    plans = [(config, os.path.join(out, "runs", run_id(r)), os.path.join(out, "data"),
+              _training_root(out, config)) for r, config in todo
+             if force or not _finished(os.path.join(out, "runs", run_id(r)), config)]
+    if progress:
+        print(f"sweep {spec['name']}: {len(plans)} of {len(todo)} runs to do", flush=True)
+
+    def written(i, metrics):
         if progress:
-            print(f"sweep {spec['name']}: run {i + 1}/{len(todo)} {run_id(r)}", flush=True)
-        root = _training_root(out, config)
-        # --force retrains a shared classifier once, for the first run that uses it
-        table1.run(config, out=folder, data_root=os.path.join(out, "data"), runs_root=root,
-                   force=force and root not in retrained, runner=runner)
-        retrained.add(root)
-        done_now += 1
+            print(f"sweep {spec['name']}: finished {plans[i][1]}", flush=True)
         _write(out, spec)
+
+    if plans:
+        table1.run_many(plans, force=force, runner=runner or Runner(), written=written)
     _write(out, spec)
-    return len(_rows(out, spec)[0]), done_now
+    return len(_rows(out, spec)[0]), len(plans)
 
 
 def _write(out, spec):

@@ -169,7 +169,8 @@ def _planner_job(cfg, ws_name, clf_name, runs_root, out):
 
 def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
     """Test episodes first..last-1 of one (workspace, classifier, mode), with the saved
-    planner; returns their rows."""
+    planner; returns (their rows, the job's seconds)."""
+    t0 = time.perf_counter()
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
     if mode == "active":
         robot.planner = load_planner(out, ws_name, clf_name, robot.classifier)
@@ -186,7 +187,7 @@ def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
                      "start_x": round(float(pose[0]), 4), "start_y": round(float(pose[1]), 4),
                      "start_theta": round(float(pose[2]), 5),
                      "actions": " ".join(str(c.action) for c in res.cycles[:-1])})
-    return rows
+    return rows, time.perf_counter() - t0
 
 
 def summarise(rows):
@@ -352,53 +353,107 @@ def rebuild(out="runs/table1"):
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
         force=False, runner=None):
-    """The whole experiment; returns the metrics and writes runs/table1/. Every output folder
-    is checked first: one holding results of other settings is refused unless ``force``.
-    Rounds of jobs on ``runner`` (``egoloc.jobs.Runner``, default: every core): the blocks of
-    each workspace's dataset; one classifier, then one planner, per (workspace, classifier);
-    then blocks of TEST_BLOCK test episodes per (workspace, classifier, mode). metrics.json holds results only (the
-    same whatever ran them); the seconds go to timing.json."""
+    """The whole experiment; returns the metrics and writes runs/table1/ (``run_many`` of one
+    run). Every output folder is checked first: one holding results of other settings is
+    refused unless ``force``."""
+    return run_many([(config, out, data_root, runs_root)], force, runner)[0]
+
+
+def run_many(plans, force=False, runner=None, written=None):
+    """Table 1 runs, each a (config, out, data_root, runs_root), their jobs pooled in rounds on
+    ``runner`` (``egoloc.jobs.Runner``, default: every core): the blocks of each dataset; one
+    classifier per (workspace, classifier) and training setting (runs that share one train it
+    once); one planner per run and (workspace, classifier); then blocks of TEST_BLOCK test
+    episodes per (workspace, classifier, mode). A run's outputs are written as soon as its
+    last test block returns, then ``written(index, metrics)`` is called; returns the metrics
+    of every run. metrics.json holds results only (the same whatever ran them); the seconds
+    go to timing.json: each job's own seconds, and the wall time from the start of the rounds
+    to the run's outputs."""
     from egoloc import classifiers, dataset, workspace
     from egoloc.jobs import Runner
     runner = runner or Runner()
-    for ws in config.workspaces:               # unknown names fail before any work
-        if getattr(workspace.load(ws), "lattice", ()) is None:
+    for ws in sorted({ws for config, *_ in plans for ws in config.workspaces}):
+        if getattr(workspace.load(ws), "lattice", ()) is None:   # unknown names fail here
             raise ValueError(f"{ws} has no lattice in meta.json: episodes need one "
                              f"(docs/frames.md)")
-    claim_output(out, config, force, ignore=("workers",))   # runs before egoloc.jobs had it
-    for ws in config.workspaces:
-        for clf in config.classifiers:
-            claim_output(classifiers.run_dir(ws, clf, root=runs_root),
-                         _train_config(config, ws, clf), force)
+    for config, out, data_root, runs_root in plans:
+        claim_output(out, config, force, ignore=("workers",))  # runs before egoloc.jobs had it
+        for ws in config.workspaces:
+            for clf in config.classifiers:
+                claim_output(classifiers.run_dir(ws, clf, root=runs_root),
+                             _train_config(config, ws, clf), force)
     t0 = time.perf_counter()
-    checksum = {ws: dataset.get(_train_config(config, ws, config.classifiers[0])
-                                .dataset_config(), root=data_root, runner=runner).checksum
-                for ws in config.workspaces}
-    pairs = [(ws, clf) for ws in config.workspaces for clf in config.classifiers]
+    checksums = {}                           # (data_root, dataset config) -> checksum
+    for config, _, data_root, _ in plans:
+        for ws in config.workspaces:
+            dcfg = _train_config(config, ws, config.classifiers[0]).dataset_config()
+            if (data_root, dcfg) not in checksums:
+                checksums[data_root, dcfg] = dataset.get(dcfg, root=data_root,
+                                                         runner=runner).checksum
+    cells = [(p, ws, clf) for p, (config, *_) in enumerate(plans)
+             for ws in config.workspaces for clf in config.classifiers]
+    trainings = {}                           # one job per classifier folder and setting
+    for p, ws, clf in cells:
+        config, _, data_root, runs_root = plans[p]
+        tcfg = _train_config(config, ws, clf)
+        trainings.setdefault((runs_root, tcfg), (config, ws, clf, data_root, runs_root,
+                                                 checksums[data_root, tcfg.dataset_config()],
+                                                 force))
     named = lambda job: f"({job[1]}, {job[2]})"
-    clf_metrics = runner.map(_classifier_job, [(config, ws, clf, data_root, runs_root,
-                                                checksum[ws], force) for ws, clf in pairs],
-                             desc="classifiers", name=named)
-    planners = runner.map(_planner_job, [(config, ws, clf, runs_root, out) for ws, clf in pairs
-                                         if "active" in config.modes],
-                          desc="planner training", name=named)
-    t_test = time.perf_counter()
-    blocks = [(config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
-               runs_root, out) for ws, clf in pairs for mode in config.modes
+    trained = dict(zip(trainings, runner.map(_classifier_job, list(trainings.values()),
+                                             desc="classifiers", name=named)))
+    clf_metrics, first = {}, set()
+    for p, ws, clf in cells:                 # a classifier's seconds go to its first run
+        config, _, _, runs_root = plans[p]
+        key = (runs_root, _train_config(config, ws, clf))
+        m = dict(trained[key]) if key not in first else {**trained[key], "train_seconds": 0.0,
+                                                         "reused": True}
+        first.add(key)
+        clf_metrics.setdefault(p, []).append(m)
+    active = [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes]
+    planners = {}
+    for (p, ws, clf), result in zip(active, runner.map(
+            _planner_job, [(plans[p][0], ws, clf, plans[p][3], plans[p][1])
+                           for p, ws, clf in active], desc="planner training", name=named)):
+        planners.setdefault(p, []).append(result)
+    blocks = [(p, (config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
+                   runs_root, out))
+              for p, (config, out, _, runs_root) in enumerate(plans)
+              for ws in config.workspaces for clf in config.classifiers for mode in config.modes
               for a in range(0, config.n_test_episodes, TEST_BLOCK)]
-    rows = [r for block in runner.map(_test_job, blocks, desc="test episodes",
-                                      name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}..)")
-            for r in block]
+    left = {p: sum(1 for q, _ in blocks if q == p) for p in range(len(plans))}
+    results, metrics = {}, [None] * len(plans)
+
+    def arrived(i, result):
+        p = blocks[i][0]
+        results[i] = result
+        left[p] -= 1
+        if left[p] == 0:
+            metrics[p] = _write_run(plans[p], [results[j] for j, (q, _) in enumerate(blocks)
+                                               if q == p],
+                                    clf_metrics[p], planners.get(p, []),
+                                    time.perf_counter() - t0, runner)
+            if written is not None:
+                written(p, metrics[p])
+
+    runner.map(_test_job, [job for _, job in blocks], desc="test episodes", done=arrived,
+               name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}..)")
+    return metrics
+
+
+def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, runner):
+    """The outputs of one run of ``run_many`` from its job results."""
+    config, out, _, _ = plan
     timing = {"classifiers": [{k: m.pop(k) for k in ("workspace", "classifier",
                                                       "train_seconds", "reused") if k in m}
                               for m in clf_metrics],
               "planners": [p[1] for p in planners],
-              "test_episodes_seconds": time.perf_counter() - t_test}
+              "test_episodes_seconds": sum(seconds for _, seconds in test_blocks)}
     for m, t in zip(clf_metrics, timing["classifiers"]):
         m.update(workspace=t["workspace"], classifier=t["classifier"])
     extra = {"classifiers": clf_metrics, "episodes": [p[0] for p in planners]}
-    return write_outputs(rows, extra, config, out, time.perf_counter() - t0, timing=timing,
-                         runner=repr(runner))
+    return write_outputs([r for rows, _ in test_blocks for r in rows], extra, config, out,
+                         wall_s, timing=timing, runner=repr(runner))
 
 
 def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False):
