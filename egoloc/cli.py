@@ -199,6 +199,11 @@ def cmd_kidnap(args):
                        force=args.force)
 
 
+def cmd_speedup(args):
+    from egoloc.experiments import speedup
+    return speedup.main(args.quick, args.out)
+
+
 def cmd_bench(args):
     from egoloc.experiments import bench
     return bench.main(args.out)
@@ -328,6 +333,12 @@ def build_parser():
     _field(kd, "--seed", KidnapConfig, "seed")
     _outputs(kd, "kidnapping experiment", "runs/kidnap/WS")
     kd.set_defaults(func=cmd_kidnap)
+
+    su = sub.add_parser("speedup", help="wall time of reproduce from nothing with --jobs 1, "
+                                        "every core and a Dask LocalCluster -> runs/speedup/")
+    su.add_argument("--quick", action="store_true", help="time the smoke version")
+    su.add_argument("--out", default="runs/speedup", help="folder for the timings")
+    su.set_defaults(func=cmd_speedup)
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.add_argument("--out", default="runs/bench", help="folder for the benchmark")

@@ -127,3 +127,14 @@ def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     assert train.finished(other, root, ds.checksum) is None      # other settings
     (folder / "metrics.json").unlink()                            # the run did not complete
     assert train.finished(tcfg, root, ds.checksum) is None
+
+
+def test_the_speedup_table_divides_by_the_serial_time():
+    from egoloc.experiments import speedup
+    text = speedup.markdown({"quick": True, "cores": 2, "warm_up_seconds": 60.0,
+                             "identical": True, "wall_seconds": {
+                                 "jobs 1": 200.0, "default": 110.0, "dask 2 workers": 150.0}})
+    rows = [line.split("|")[1:4] for line in text.splitlines() if line.startswith("| ")][1:]
+    assert [(n.strip(), float(w), float(r)) for n, w, r in rows] == [
+        ("jobs 1", 200.0, 1.0), ("default", 110.0, 0.55), ("dask 2 workers", 150.0, 0.75)]
+    assert "reproduce --quick` from nothing (2 cores)" in text and "byte-identical" in text
