@@ -201,7 +201,8 @@ def cmd_kidnap(args):
 
 def cmd_speedup(args):
     from egoloc.experiments import speedup
-    return speedup.main(args.quick, args.out)
+    return speedup.main(args.quick, args.out,
+                        args.workspaces.split(",") if args.workspaces else None)
 
 
 def cmd_bench(args):
@@ -337,6 +338,7 @@ def build_parser():
     su = sub.add_parser("speedup", help="wall time of reproduce from nothing with --jobs 1, "
                                         "every core and a Dask LocalCluster -> runs/speedup/")
     su.add_argument("--quick", action="store_true", help="time the smoke version")
+    su.add_argument("--workspaces", help="comma-separated presets (default: all five)")
     su.add_argument("--out", default="runs/speedup", help="folder for the timings")
     su.set_defaults(func=cmd_speedup)
 

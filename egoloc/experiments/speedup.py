@@ -62,8 +62,10 @@ def _digest(path):
 def markdown(result):
     """speedup.md's text from speedup.json's content."""
     serial = result["wall_seconds"]["jobs 1"]
-    lines = [f"# Wall time of `egoloc reproduce{' --quick' if result['quick'] else ''}` from "
-             f"nothing ({result['cores']} cores)\n",
+    presets = result.get("workspaces")
+    command = "egoloc reproduce" + (" --quick" if result["quick"] else "") + (
+        f" --workspaces {','.join(presets)}" if presets else "")
+    lines = [f"# Wall time of `{command}` from nothing ({result['cores']} cores)\n",
              "| backend | wall (s) | / `--jobs 1` |", "|---|---|---|"]
     for name, seconds in result["wall_seconds"].items():
         lines.append(f"| {name} | {seconds:.1f} | {seconds / serial:.2f} |")
@@ -73,15 +75,20 @@ def markdown(result):
     return "\n".join(lines)
 
 
-def main(quick=False, out="runs/speedup"):
-    """``egoloc speedup``: time the backends one after another; returns speedup.md's text."""
+def main(quick=False, out="runs/speedup", workspaces=None):
+    """``egoloc speedup``: time the backends one after another (``workspaces``: reproduce
+    only these presets); returns speedup.md's text."""
+    from egoloc import workspace
     from egoloc.jobs import cores
+    for name in workspaces or ():          # unknown names fail here, not in a child
+        workspace.load(name)
     try:
         import distributed  # noqa: F401
     except ImportError:
         raise ValueError("the Dask backend needs Dask's distributed engine: "
                          "pip install 'egoloc[dask]'") from None
-    args = ["--quick"] if quick else []
+    args = (["--quick"] if quick else []) + (["--workspaces", ",".join(workspaces)]
+                                              if workspaces else [])
     os.makedirs(out, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="egoloc-speedup-") as tmp:
         warm = os.path.join(tmp, "warm-up")
@@ -102,7 +109,7 @@ def main(quick=False, out="runs/speedup"):
             digests[name] = [_digest(os.path.join(table, f)) for f in COMPARED]
             shutil.copy(os.path.join(table, "timing.json"),
                         os.path.join(out, name.replace(" ", "-") + "-timing.json"))
-    result = {"quick": quick, "cores": cores(), "warm_up_seconds": warm_s,
+    result = {"quick": quick, "workspaces": list(workspaces or ()), "cores": cores(), "warm_up_seconds": warm_s,
               "wall_seconds": wall, "identical": len({tuple(d) for d in digests.values()}) == 1,
               "sha256": digests}
     write_json(os.path.join(out, "speedup.json"), result)
