@@ -17,6 +17,7 @@ from egoloc.episode import MODES
 from egoloc.experiments.longterm import LongtermConfig
 from egoloc.experiments.policy_study import StudyConfig
 from egoloc.experiments.table1 import Table1Config
+from egoloc.jobs import JobError
 from egoloc.experiments.train import TrainConfig
 from egoloc.fileio import check_output, check_output_dir
 from egoloc.jobs import MAX_JOBS
@@ -367,11 +368,11 @@ def main(argv=None):
         print(f"egoloc {args.command}: interrupted; no half-written file was kept",
               file=sys.stderr)
         return 130
-    except (ValueError, OSError) as e:   # bad parameters, damaged or unwritable files
-        if args.debug:
+    except (ValueError, OSError, JobError) as e:   # bad input, damaged or unwritable files;
+        if args.debug:                               # a worker (or a timed child run) died
             raise
         print(f"egoloc {args.command}: error: {_one_line(e)}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(e, JobError) else 2
     return 0
 
 

@@ -18,9 +18,9 @@ results do not depend on the number of jobs) and Numba on cores // jobs threads 
 on Dask (whose workers run as many tasks at once as they have threads); Numba's parallel
 kernels give the same results on any number of threads. With no more jobs than cores, jobs x
 threads never exceed the cores. A worker that dies fails the run with a message naming the
-unfinished jobs; the run's results are written only after every job has returned, and every
-file (a job's too: a classifier, a planner) is written atomically, so nothing is half-written,
-also when Ctrl-C stops the workers.
+unfinished jobs; a run's results are written only after all of its jobs have returned, and
+every file (a job's too: a classifier, a planner) is written atomically, so nothing is
+half-written, also when Ctrl-C stops the workers.
 """
 from __future__ import annotations
 
@@ -103,7 +103,8 @@ def _died(who, lost, jobs, name):
     shown = ", ".join(f"{i} {name(jobs[i])}".rstrip() for i in lost[:3])
     more = f" and {len(lost) - 3} more" if len(lost) > 3 else ""
     return (f"{who} died; unfinished job{'s' if len(lost) != 1 else ''}: {shown}{more}. "
-            "The run's results were not written; files that finished jobs wrote are kept")
+            "Runs with unfinished jobs were not written; files that finished jobs wrote "
+            "are kept")
 
 
 class Runner:
@@ -168,7 +169,9 @@ class Runner:
             done=None):
         """[fn(*job) for job in jobs], run on the backend; ``name(job)`` names a job in errors
         (beside its index), ``size(job)`` is what it adds to the progress bar (in ``unit``s;
-        default 1); ``done(index, result)`` is called here as each job's result arrives."""
+        default 1); ``done(index, result)`` is called here as each job's result arrives (an
+        exception it raises stops the map like a job's own: local workers are stopped, Dask
+        jobs cancelled)."""
         jobs = [tuple(j) for j in jobs]
         name = name or (lambda job: "")
         sizes = [size(j) if size else 1 for j in jobs]

@@ -42,8 +42,8 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     rows = list(csv.DictReader(open(out / "tiny" / "results.csv")))
     assert len(rows) == 2                       # the two finished runs survive the Ctrl-C
     monkeypatch.setattr(table1, "_write_run", original)
-    capsys.readouterr()
-    assert main(["sweep", str(path), "--out", str(out), "--jobs", "1"]) == 0
+    capsys.readouterr()                         # resumed on two worker processes
+    assert main(["sweep", str(path), "--out", str(out), "--jobs", "2"]) == 0
     assert "4 of 4 runs finished (2 now)" in capsys.readouterr().out
     rows = list(csv.DictReader(open(out / "tiny" / "results.csv")))
     assert [(r["mode"], r["n_particles"]) for r in rows] == [
@@ -52,6 +52,10 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
     for r in rows:
         assert float(r["top1"]) == pytest.approx(merged[r["run"]]["top1"]["top1"], abs=1e-4)
         assert int(r["n"]) == 12
+    # every run records the seconds of the one classifier they share, reused or not
+    timing = list(csv.DictReader(open(out / "tiny" / "timing.csv")))
+    assert len({r["classifier_train_s"] for r in timing}) == 1
+    assert float(timing[0]["classifier_train_s"]) > 0
     # runs that differ only in mode and particles share one dataset and one classifier
     assert len(list((out / "tiny" / "train").iterdir())) == 1
     assert len(list((out / "tiny" / "data" / "ws806").iterdir())) == 1
@@ -63,8 +67,7 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
                runs_root=str(alone / "train"), runner=Runner(1))
     pooled = out / "tiny" / "runs" / rows[2]["run"]
     assert (alone / "t1" / "episodes.csv").read_bytes() == (pooled / "episodes.csv").read_bytes()
-    assert (json.loads((alone / "t1" / "metrics.json").read_text())
-            == json.loads((pooled / "metrics.json").read_text()))
+    assert (alone / "t1" / "metrics.json").read_bytes() == (pooled / "metrics.json").read_bytes()
     # a run of another version, or one whose last files are missing, is run again
     first, second = (out / "tiny" / "runs" / rows[0]["run"], out / "tiny" / "runs" / rows[1]["run"])
     metrics = json.loads((first / "metrics.json").read_text())
@@ -79,6 +82,7 @@ def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatc
 @pytest.mark.parametrize("text, says", [
     ('name = "x"\n[grid]\nparticles = [1]\n', "unknown setting(s) particles"),
     ('name = "x"\n[grid]\nmode = []\n', "must be a non-empty list"),
+    ('name = "x"\n[grid]\nseed = [0, 0]\n', "grid seed repeats a value"),
     ('name = "x"\n[grid]\nmode = ["sideways"]\n', "mode 'sideways' is not one of"),
     ('name = "x"\n[fixed]\nworkspace = "ws999"\n', "unknown workspace 'ws999'"),
     ('name = "x"\n[grid\n', "is not valid TOML"),

@@ -51,12 +51,14 @@ def markdown(rows):
     for (ws, noise, cell, bins), by_mode in settings(rows).items():
         single, active = by_mode.get("single"), by_mode.get("active")
         any_row = single or active
+        # the run that trained the shared classifier holds its seconds
+        trained = max(by_mode.values(), key=lambda r: float(r.get("classifier_train_s") or 0))
         err = lambda row: (f"{f(row, 'position_median_m', '.2f')} / "
                            f"{f(row, 'heading_median_deg', '.0f')}")
         lines.append(f"| {ws} | {noise:g} | {cell:g} | {bins} | {any_row['n_classes']} | "
                      f"{f(single, 'top1', '.1f')} | {f(active, 'top1', '.1f')} | "
                      f"{err(single)} | {err(active)} | "
-                     f"{f(any_row, 'classifier_train_s', '.0f')} | "
+                     f"{f(trained, 'classifier_train_s', '.0f')} | "
                      f"{f(active, 'planner_train_s', '.0f')} | "
                      f"{f(active, 'ms_per_test_cycle', '.2f')} |")
     return "\n".join(lines) + "\n"

@@ -31,6 +31,8 @@ import json
 import os
 from dataclasses import fields, replace
 
+from tqdm import tqdm
+
 from egoloc.experiments.table1 import Table1Config
 from egoloc.fileio import read_config, write_csv, write_json
 
@@ -64,6 +66,8 @@ def load_spec(path):
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
             raise ValueError(f"{path}: grid {key} must be a non-empty list, got {values!r}")
+        if len({json.dumps(v) for v in values}) != len(values):
+            raise ValueError(f"{path}: grid {key} repeats a value: {values!r}")
     both = sorted(set(grid) & set(fixed))
     if both:
         raise ValueError(f"{path}: {', '.join(both)} is both in [grid] and [fixed]")
@@ -181,7 +185,7 @@ def run(spec, out_root="runs/sweep", runner=None, force=False, progress=True):
 
     def written(i, metrics):
         if progress:
-            print(f"sweep {spec['name']}: finished {plans[i][1]}", flush=True)
+            tqdm.write(f"sweep {spec['name']}: finished {plans[i][1]}")
         _write(out, spec)
 
     if plans:

@@ -70,6 +70,9 @@ class Table1Config:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
                 raise ValueError(f"{name} must be a number {allowed}, got {value!r}")
+        for name in ("workspaces", "classifiers", "modes"):
+            if not getattr(self, name):
+                raise ValueError(f"{name} must not be empty")
         if len(set(self.workspaces)) != len(self.workspaces):
             raise ValueError(f"workspaces must not repeat, got {', '.join(self.workspaces)}")
 
@@ -114,12 +117,12 @@ def robot_of(cfg, ws_name, clf_name, runs_root):
 def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, dataset_checksum,
                     force=False):
     """Train one classifier of one workspace (its dataset, of that checksum, is built);
-    returns its metrics. A classifier already trained with exactly these settings on that
-    dataset is reused unless ``force``."""
+    returns its metrics (train_seconds: of its training). A classifier already trained with
+    exactly these settings on that dataset is reused (marked so) unless ``force``."""
     from egoloc.experiments import train
     tcfg = _train_config(cfg, ws_name, clf_name)
     if not force and (saved := train.finished(tcfg, runs_root, dataset_checksum)) is not None:
-        return {**saved, "train_seconds": 0.0, "reused": True}
+        return {**saved, "reused": True}
     return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force)
 
 
@@ -139,8 +142,9 @@ PLANNER_SETTINGS = ("n_train_episodes", "n_particles", "n_cycles", "seed", "nois
 
 def _planner_job(cfg, ws_name, clf_name, runs_root, out):
     """Train the planner of one (workspace, classifier) and save it; returns (its record, its
-    seconds). A planner saved by a run of the same settings, from the same classifier and
-    versions, is reused (a rerun resumes)."""
+    training seconds). A planner saved by a run of the same settings, from the same
+    classifier and versions, is reused (a rerun resumes; marked so, with the seconds it
+    took then)."""
     from egoloc.fileio import ArtifactError, read_npz
     from egoloc.planner import FORMAT_VERSION
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
@@ -148,9 +152,10 @@ def _planner_job(cfg, ws_name, clf_name, runs_root, out):
     path = planner_path(out, ws_name, clf_name)
     try:
         expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
-        record = read_npz(path, "planner", FORMAT_VERSION, "", expect)[1]["config"]["record"]
-        return record, {"workspace": ws_name, "classifier": clf_name, "train_seconds": 0.0,
-                        "reused": True}
+        saved = read_npz(path, "planner", FORMAT_VERSION, "", expect)[1]["config"]
+        return saved["record"], {"workspace": ws_name, "classifier": clf_name,
+                                 "train_seconds": saved.get("train_seconds", 0.0),
+                                 "reused": True}
     except (ArtifactError, KeyError):
         pass
     t0 = time.perf_counter()
@@ -161,10 +166,11 @@ def _planner_job(cfg, ws_name, clf_name, runs_root, out):
     curve = [float(np.mean(success[i:i + 1000])) for i in range(0, len(success), 1000)]
     record = {"workspace": ws_name, "classifier": clf_name,
               "planner_items": robot.planner.n_items, "train_success_per_1000": curve}
+    seconds = time.perf_counter() - t0
     robot.planner.save(path, {**planner_provenance(ws_name, robot.classifier),
-                              "settings": settings, "record": record})
-    return record, {"workspace": ws_name, "classifier": clf_name,
-                    "train_seconds": time.perf_counter() - t0}
+                              "settings": settings, "record": record,
+                              "train_seconds": seconds})
+    return record, {"workspace": ws_name, "classifier": clf_name, "train_seconds": seconds}
 
 
 def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
@@ -307,7 +313,9 @@ def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, r
             f"Ours: {n} test episodes per cell, 95 % Wilson intervals in brackets; the paper's "
             f"figures (Habitat-Sim / HM3D) in parentheses. Planner trained for "
             f"{config.n_train_episodes} episodes, L = {config.n_cycles}, "
-            f"{config.n_particles} particles. Wall time {wall_s / 60:.1f} min.\n\n"
+            f"{config.n_particles} particles. Wall time {wall_s / 60:.1f} min"
+            + (f" (from the start of {pooled} runs pooled on one runner)"
+               if (pooled := (timing or {}).get("pooled_runs", 1)) > 1 else "") + ".\n\n"
             + table_markdown(metrics, config) + "\n\n"
             "Active against passive on the same test episodes: top-1 difference in points "
             "and the exact paired McNemar p.\n\n" + tests_markdown(tests, config) + "\n\n"
@@ -363,12 +371,14 @@ def run_many(plans, force=False, runner=None, written=None):
     """Table 1 runs, each a (config, out, data_root, runs_root), their jobs pooled in rounds on
     ``runner`` (``egoloc.jobs.Runner``, default: every core): the blocks of each dataset; one
     classifier per (workspace, classifier) and training setting (runs that share one train it
-    once); one planner per run and (workspace, classifier); then blocks of TEST_BLOCK test
-    episodes per (workspace, classifier, mode). A run's outputs are written as soon as its
-    last test block returns, then ``written(index, metrics)`` is called; returns the metrics
-    of every run. metrics.json holds results only (the same whatever ran them); the seconds
-    go to timing.json: each job's own seconds, and the wall time from the start of the rounds
-    to the run's outputs."""
+    once; the later ones record it as reused); one planner per run and (workspace,
+    classifier); then blocks of TEST_BLOCK test episodes per (workspace, classifier, mode).
+    A run's outputs are written as soon as its last test block returns, then
+    ``written(index, metrics)`` is called; returns the metrics of every run. metrics.json
+    holds results only (the same whatever ran them); the seconds go to timing.json: each
+    job's own seconds (a reused classifier or planner: those of its training), their sum
+    over the test blocks, and the wall time from the start of the rounds to the run's
+    outputs (with ``pooled_runs``, the number of runs that shared the rounds)."""
     from egoloc import classifiers, dataset, workspace
     from egoloc.jobs import Runner
     runner = runner or Runner()
@@ -399,22 +409,29 @@ def run_many(plans, force=False, runner=None, written=None):
         trainings.setdefault((runs_root, tcfg), (config, ws, clf, data_root, runs_root,
                                                  checksums[data_root, tcfg.dataset_config()],
                                                  force))
-    named = lambda job: f"({job[1]}, {job[2]})"
-    trained = dict(zip(trainings, runner.map(_classifier_job, list(trainings.values()),
-                                             desc="classifiers", name=named)))
-    clf_metrics, first = {}, set()
-    for p, ws, clf in cells:                 # a classifier's seconds go to its first run
+    folders = {}                             # one training setting per classifier folder
+    for runs_root, tcfg in trainings:
+        folder = os.path.abspath(classifiers.run_dir(tcfg.workspace, tcfg.classifier,
+                                                     root=runs_root))
+        if folders.setdefault(folder, tcfg) != tcfg:
+            raise ValueError(f"two runs would train different classifiers into {folder}: "
+                             f"give them different runs_root folders")
+    trained = dict(zip(trainings, runner.map(
+        _classifier_job, list(trainings.values()), desc="classifiers",
+        name=lambda job: f"({job[1]}, {job[2]} in {job[4]})")))
+    clf_metrics, seen = {}, set()
+    for p, ws, clf in cells:                 # runs after the first that use one are marked
         config, _, _, runs_root = plans[p]
         key = (runs_root, _train_config(config, ws, clf))
-        m = dict(trained[key]) if key not in first else {**trained[key], "train_seconds": 0.0,
-                                                         "reused": True}
-        first.add(key)
-        clf_metrics.setdefault(p, []).append(m)
+        clf_metrics.setdefault(p, []).append(
+            {**trained[key], "reused": True} if key in seen else dict(trained[key]))
+        seen.add(key)
     active = [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes]
     planners = {}
     for (p, ws, clf), result in zip(active, runner.map(
             _planner_job, [(plans[p][0], ws, clf, plans[p][3], plans[p][1])
-                           for p, ws, clf in active], desc="planner training", name=named)):
+                           for p, ws, clf in active], desc="planner training",
+            name=lambda job: f"({job[1]}, {job[2]} of {job[4]})")):
         planners.setdefault(p, []).append(result)
     blocks = [(p, (config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
                    runs_root, out))
@@ -429,20 +446,20 @@ def run_many(plans, force=False, runner=None, written=None):
         results[i] = result
         left[p] -= 1
         if left[p] == 0:
-            metrics[p] = _write_run(plans[p], [results[j] for j, (q, _) in enumerate(blocks)
-                                               if q == p],
+            metrics[p] = _write_run(plans[p], [results.pop(j) for j, (q, _) in
+                                               enumerate(blocks) if q == p],
                                     clf_metrics[p], planners.get(p, []),
-                                    time.perf_counter() - t0, runner)
+                                    time.perf_counter() - t0, len(plans), runner)
             if written is not None:
                 written(p, metrics[p])
 
     runner.map(_test_job, [job for _, job in blocks], desc="test episodes", done=arrived,
-               name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}..)")
+               name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}.. of {j[7]})")
     return metrics
 
 
-def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, runner):
-    """The outputs of one run of ``run_many`` from its job results."""
+def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner):
+    """The outputs of one run of ``run_many`` (of ``pooled`` runs) from its job results."""
     config, out, _, _ = plan
     timing = {"classifiers": [{k: m.pop(k) for k in ("workspace", "classifier",
                                                       "train_seconds", "reused") if k in m}
@@ -453,7 +470,8 @@ def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, runner):
         m.update(workspace=t["workspace"], classifier=t["classifier"])
     extra = {"classifiers": clf_metrics, "episodes": [p[0] for p in planners]}
     return write_outputs([r for rows, _ in test_blocks for r in rows], extra, config, out,
-                         wall_s, timing=timing, runner=repr(runner))
+                         wall_s, timing={**timing, "pooled_runs": pooled},
+                         runner=repr(runner))
 
 
 def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False):
