@@ -19,9 +19,13 @@ def test_the_report_pairs_single_and_active_runs_of_each_setting(tmp_path):
     write_csv(tmp_path / "results.csv", results)
     write_csv(tmp_path / "timing.csv", timing)
     text = coarseness.report(str(tmp_path))
-    rows = [line.split(" | ") for line in text.splitlines()[2:]]
+    rows = [line.split(" | ") for line in text.splitlines()[2:4]]
     assert [r[2:9] for r in rows] == [
         ["1", "16", "1344", "12.5", "30.2", "0.80 / 7", "0.61 / 7"],
         ["2", "16", "336", "33.0", "55.5", "1.40 / 7", "1.10 / 7"]]
     assert [r[10] for r in rows] == ["91", "93"]           # the active run's planner
+    means = [line.split(" | ")[1:5] for line in text.splitlines()
+             if line.startswith("| active | ")]
+    assert means == [["1 m cells", "1", "30.2", "0.61"], ["2 m cells", "1", "55.5", "1.10"],
+                     ["16 bins", "2", "42.9", "0.85"]]  # (30.25 + 55.5) / 2, (0.61 + 1.1) / 2
     assert (tmp_path / "coarseness.png").stat().st_size > 10_000

@@ -6,7 +6,8 @@ docs/sweeps/coarseness.toml.
 
 ``report`` reads the sweep's results.csv and timing.csv and writes, beside them,
 coarseness.md (one row per place grid, noise level and workspace: classes, top-1 single and
-active, median position and heading errors, training and inference cost) and coarseness.png
+active, median position and heading errors, training and inference cost; then each mode's
+means per cell size and per heading-bin count) and coarseness.png
 (top-1 and median position error against cell size, one line per heading-bin count and mode,
 one column per workspace and noise level).
 """
@@ -64,6 +65,26 @@ def markdown(rows):
     return "\n".join(lines) + "\n"
 
 
+def averages(rows):
+    """Markdown: each mode's mean top-1 (%) and median position (m) and heading (deg) errors
+    per cell size and per heading-bin count, over the sweep's other settings."""
+    grid = settings(rows)
+    lines = ["| mode | place grid | settings | top-1 (%) | median position error (m) | "
+             "median heading error (deg) |", "|---|---|---|---|---|---|"]
+    for mode in MODES:
+        for part, label in ((2, "{:g} m cells"), (3, "{} bins")):
+            for value in sorted({key[part] for key in grid}):
+                picked = [by_mode[mode] for key, by_mode in grid.items()
+                          if key[part] == value and mode in by_mode]
+                if not picked:
+                    continue
+                mean = lambda k: sum(float(r[k]) for r in picked) / len(picked)
+                lines.append(f"| {mode} | {label.format(value)} | {len(picked)} | "
+                             f"{mean('top1'):.1f} | {mean('position_median_m'):.2f} | "
+                             f"{mean('heading_median_deg'):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _plot(rows, path):
     from egoloc import viz
     grid = settings(rows)
@@ -103,7 +124,8 @@ def report(sweep_dir="runs/sweep/coarseness"):
     if not rows:
         raise ValueError(f"{sweep_dir} has no finished runs yet: run `egoloc sweep "
                          f"docs/sweeps/coarseness.toml` first")
-    text = markdown(rows)
+    text = (markdown(rows) + "\nMeans over the other settings of the sweep:\n\n"
+            + averages(rows))
     write_text(os.path.join(sweep_dir, "coarseness.md"), text)
     _plot(rows, os.path.join(sweep_dir, "coarseness.png"))
     return text
