@@ -105,6 +105,12 @@ def _jobs_options(parser):
                         help="run the jobs on this Dask scheduler (default: $EGOLOC_SCHEDULER)")
 
 
+def _no_rebuild(parser):
+    parser.add_argument("--no-rebuild", action="store_true",
+                        help="stop with an error at a damaged or foreign classifier or planner "
+                             "instead of announcing and rebuilding it")
+
+
 def _runner(args):
     from egoloc.jobs import Runner
     return Runner(args.jobs, args.scheduler)
@@ -154,7 +160,7 @@ def cmd_train(args):
     from egoloc.experiments import train
     return train.main(_config(TrainConfig, args, "workspace", "classifier", "classes", "n_train",
                               "n_test", "seed", "epochs"), root=args.runs, data_root=args.root,
-                      force=args.force)
+                      force=args.force, rebuild=not args.no_rebuild)
 
 
 def cmd_episode(args):
@@ -168,7 +174,8 @@ def cmd_episode(args):
 def cmd_reproduce(args):
     from egoloc.experiments import table1
     with _runner(args) as runner:
-        return table1.main(args.quick, runner, args.workspaces.split(","), args.out, args.force)
+        return table1.main(args.quick, runner, args.workspaces.split(","), args.out, args.force,
+                           rebuild=not args.no_rebuild)
 
 
 def cmd_longterm(args):
@@ -275,6 +282,7 @@ def build_parser():
     t.add_argument("--runs", default=TRAINED, help="output folder")
     t.add_argument("--force", action="store_true",
                    help="replace a classifier trained with other settings")
+    _no_rebuild(t)
     t.set_defaults(func=cmd_train)
 
     ep = sub.add_parser("episode", help="run and draw one test episode")
@@ -296,6 +304,7 @@ def build_parser():
     rp.add_argument("--out", help="folder for Table 1 (default runs/table1[-quick])")
     rp.add_argument("--force", action="store_true",
                     help="replace results made with other settings")
+    _no_rebuild(rp)
     rp.set_defaults(func=cmd_reproduce)
 
     lt = sub.add_parser("longterm", help="planner training on one continuous walk")

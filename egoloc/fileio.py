@@ -33,6 +33,19 @@ class ArtifactError(ValueError):
     """A file that is damaged, foreign or stale; the message is one line for the user."""
 
 
+def rebuild_or_refuse(what, error, rebuild=True):
+    """A damaged or foreign ``what`` (say, "classifier") where a run would reuse one: with
+    ``rebuild``, one line on stderr saying what and why and that it is rebuilt; without,
+    ArtifactError (the run stops before any work on it)."""
+    import sys
+    from tqdm import tqdm
+    why = str(error).split("; ")[0]
+    if not rebuild:
+        raise ArtifactError(f"{why}; not rebuilding the {what} (--no-rebuild): delete it or "
+                            f"run without --no-rebuild") from None
+    tqdm.write(f"egoloc: {why}; rebuilding the {what}", file=sys.stderr)   # below any bar
+
+
 def check_output(path, what="output"):
     """Fail early (before any work) when ``path`` cannot be written as a file: no file name,
     a folder of that name, or a parent folder that cannot be written."""

@@ -115,15 +115,18 @@ def robot_of(cfg, ws_name, clf_name, runs_root):
 
 
 def _classifier_job(cfg, ws_name, clf_name, data_root, runs_root, dataset_checksum,
-                    force=False):
+                    force=False, rebuild=True):
     """Train one classifier of one workspace (its dataset, of that checksum, is built);
     returns its metrics (train_seconds: of its training). A classifier already trained with
-    exactly these settings on that dataset is reused (marked so) unless ``force``."""
+    exactly these settings on that dataset is reused (marked so) unless ``force``; a damaged
+    or foreign one is announced and retrained (an error without ``rebuild``)."""
     from egoloc.experiments import train
     tcfg = _train_config(cfg, ws_name, clf_name)
-    if not force and (saved := train.finished(tcfg, runs_root, dataset_checksum)) is not None:
+    if not force and (saved := train.finished(tcfg, runs_root, dataset_checksum,
+                                              rebuild)) is not None:
         return {**saved, "reused": True}
-    return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force)
+    return train.run(tcfg, root=runs_root, data_root=data_root, progress=False, force=force,
+                     rebuild=rebuild)
 
 
 def test_episode(ws, cfg, index):
@@ -140,24 +143,27 @@ PLANNER_SETTINGS = ("n_train_episodes", "n_particles", "n_cycles", "seed", "nois
                     "cell_m", "bin_deg")
 
 
-def _planner_job(cfg, ws_name, clf_name, runs_root, out):
+def _planner_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
     """Train the planner of one (workspace, classifier) and save it; returns (its record, its
     training seconds). A planner saved by a run of the same settings, from the same
     classifier and versions, is reused (a rerun resumes; marked so, with the seconds it
-    took then)."""
-    from egoloc.fileio import ArtifactError, read_npz
+    took then); a damaged or foreign one is announced and retrained (an error without
+    ``rebuild``)."""
+    from egoloc.fileio import ArtifactError, read_npz, rebuild_or_refuse
     from egoloc.planner import FORMAT_VERSION
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
     settings = {k: getattr(cfg, k) for k in PLANNER_SETTINGS}
     path = planner_path(out, ws_name, clf_name)
-    try:
-        expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
-        saved = read_npz(path, "planner", FORMAT_VERSION, "", expect)[1]["config"]
-        return saved["record"], {"workspace": ws_name, "classifier": clf_name,
-                                 "train_seconds": saved.get("train_seconds", 0.0),
-                                 "reused": True}
-    except (ArtifactError, KeyError):
-        pass
+    if os.path.exists(path):
+        try:
+            expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
+            saved = read_npz(path, "planner", FORMAT_VERSION, "", expect)[1]["config"]
+            return saved["record"], {"workspace": ws_name, "classifier": clf_name,
+                                     "train_seconds": saved.get("train_seconds", 0.0),
+                                     "reused": True}
+        except (ArtifactError, KeyError) as e:
+            rebuild_or_refuse("planner", e if isinstance(e, ArtifactError) else
+                              ArtifactError(f"{path} has no training record"), rebuild)
     t0 = time.perf_counter()
     train_starts = start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, "train_starts")
     success = [robot.episode(pose, "active", stream(cfg.seed, "train_episode", i),
@@ -360,14 +366,14 @@ def rebuild(out="runs/table1"):
 
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
-        force=False, runner=None):
+        force=False, runner=None, rebuild=True):
     """The whole experiment; returns the metrics and writes runs/table1/ (``run_many`` of one
     run). Every output folder is checked first: one holding results of other settings is
     refused unless ``force``."""
-    return run_many([(config, out, data_root, runs_root)], force, runner)[0]
+    return run_many([(config, out, data_root, runs_root)], force, runner, rebuild=rebuild)[0]
 
 
-def run_many(plans, force=False, runner=None, written=None):
+def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     """Table 1 runs, each a (config, out, data_root, runs_root), their jobs pooled in rounds on
     ``runner`` (``egoloc.jobs.Runner``, default: every core): the blocks of each dataset; one
     classifier per (workspace, classifier) and training setting (runs that share one train it
@@ -378,7 +384,9 @@ def run_many(plans, force=False, runner=None, written=None):
     holds results only (the same whatever ran them); the seconds go to timing.json: each
     job's own seconds (a reused classifier or planner: those of its training), their sum
     over the test blocks, and the wall time from the start of the rounds to the run's
-    outputs (with ``pooled_runs``, the number of runs that shared the rounds)."""
+    outputs (with ``pooled_runs``, the number of runs that shared the rounds). A damaged or
+    foreign classifier or planner is announced and rebuilt; without ``rebuild``, the run
+    stops with ArtifactError instead."""
     from egoloc import classifiers, dataset, workspace
     from egoloc.jobs import Runner
     runner = runner or Runner()
@@ -408,7 +416,7 @@ def run_many(plans, force=False, runner=None, written=None):
         tcfg = _train_config(config, ws, clf)
         trainings.setdefault((runs_root, tcfg), (config, ws, clf, data_root, runs_root,
                                                  checksums[data_root, tcfg.dataset_config()],
-                                                 force))
+                                                 force, rebuild))
     folders = {}                             # one training setting per classifier folder
     for runs_root, tcfg in trainings:
         folder = os.path.abspath(classifiers.run_dir(tcfg.workspace, tcfg.classifier,
@@ -429,7 +437,7 @@ def run_many(plans, force=False, runner=None, written=None):
     active = [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes]
     planners = {}
     for (p, ws, clf), result in zip(active, runner.map(
-            _planner_job, [(plans[p][0], ws, clf, plans[p][3], plans[p][1])
+            _planner_job, [(plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
                            for p, ws, clf in active], desc="planner training",
             name=lambda job: f"({job[1]}, {job[2]} of {job[4]})")):
         planners.setdefault(p, []).append(result)
@@ -474,7 +482,8 @@ def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner)
                          runner=repr(runner))
 
 
-def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False):
+def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False,
+         rebuild=True):
     """``egoloc reproduce``: the full run into runs/table1/ (``quick``: the smoke version
     into runs/table1-quick/, classifiers in runs/train-quick/) on ``runner``; returns
     table1.md's text."""
@@ -482,7 +491,8 @@ def main(quick=False, runner=None, workspaces=WORKSPACES, out=None, force=False)
                   workspaces=tuple(workspaces))
     suffix = "-quick" if quick else ""
     out = out or "runs/table1" + suffix
-    run(cfg, out=out, runs_root="runs/train" + suffix, force=force, runner=runner)
+    run(cfg, out=out, runs_root="runs/train" + suffix, force=force, runner=runner,
+        rebuild=rebuild)
     with open(os.path.join(out, "table1.md")) as f:
         return f.read()
 

@@ -45,12 +45,21 @@ class TrainConfig:
                                      self.classes, self.noise_level, self.cell_m, self.bin_deg)
 
 
-def run(config, root="runs/train", data_root="data", progress=True, force=False, runner=None):
+def run(config, root="runs/train", data_root="data", progress=True, force=False, runner=None,
+        rebuild=True):
     """Train, save the model and write config.json / metrics.json; returns the metrics. A
-    folder holding a classifier trained with other settings is refused unless ``force``."""
-    from egoloc.fileio import check_output_dir
+    folder holding a classifier trained with other settings is refused unless ``force``; a
+    damaged or foreign model file there is announced before it is replaced (an error
+    without ``rebuild``)."""
+    from egoloc.fileio import ArtifactError, check_output_dir, rebuild_or_refuse
     claim_output(classifiers.run_dir(config.workspace, config.classifier, config.classes, root),
                  config, force)
+    if os.path.exists(classifiers.model_path(config.workspace, config.classifier,
+                                             config.classes, root)):
+        try:
+            classifiers.load(config.workspace, config.classifier, config.classes, root)
+        except ArtifactError as e:
+            rebuild_or_refuse("classifier", e, rebuild)
     check_output_dir(data_root, "dataset folder")
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     if os.path.exists(os.path.join(out, "metrics.json")):   # ``finished`` reads it as "done"
@@ -83,27 +92,36 @@ def ensure(workspace, classifier, seed=0, root="runs/train"):
         run(TrainConfig(workspace, classifier, seed=seed), root=root)
 
 
-def finished(config, root="runs/train", dataset_checksum=None):
+def finished(config, root="runs/train", dataset_checksum=None, rebuild=True):
     """The metrics of the classifier under ``root`` if its model file (verified) says it was
     trained with ``config`` (and on the dataset of ``dataset_checksum``, when given) and its
-    run completed, else None."""
+    run completed, else None. A model file that is there but damaged or foreign is announced
+    and None returned (``fileio.rebuild_or_refuse``: ArtifactError without ``rebuild``)."""
     import json
     from egoloc.experiments.common import settings_differ
+    from egoloc.fileio import ArtifactError, rebuild_or_refuse
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
+    if not os.path.exists(classifiers.model_path(config.workspace, config.classifier,
+                                                 config.classes, root)):
+        return None
     try:
         clf = classifiers.load(config.workspace, config.classifier, config.classes, root,
                                dataset_checksum)
-        if settings_differ(clf.provenance_.get("train_config") or {}, config):
-            return None
+    except ArtifactError as e:
+        rebuild_or_refuse("classifier", e, rebuild)
+        return None
+    if settings_differ(clf.provenance_.get("train_config") or {}, config):
+        return None
+    try:
         with open(os.path.join(out, "metrics.json")) as f:   # written last by ``run``
             return json.load(f)
     except (OSError, ValueError):
         return None
 
 
-def main(config, root="runs/train", data_root="data", force=False):
+def main(config, root="runs/train", data_root="data", force=False, rebuild=True):
     """``egoloc train``: ``run``, then one line with top-1 / top-5 and where the run went."""
-    m = run(config, root, data_root, force=force)
+    m = run(config, root, data_root, force=force, rebuild=rebuild)
     out = classifiers.run_dir(config.workspace, config.classifier, config.classes, root)
     return (f"{m['workspace']} {m['classifier']} ({m['classes']}, K={m['n_classes']}): "
             f"top-1 {m['top1']:.3f}  top-5 {m['top5']:.3f}  chance {m['chance']:.4f}  -> {out}/")
