@@ -104,6 +104,8 @@ class Robot:
         clock = time.perf_counter
         pose = np.asarray(start_pose, np.float64)
         self.pf.reset(rng)
+        if mode == "active":
+            self.planner.begin_episode(episode_index)
         self.blocked = self.blocked and continue_walk
         n = 1 if mode == "single" else self.n_cycles
         cycles, prev = [], None

@@ -1,7 +1,10 @@
 """Nearest-neighbour Q-learning (Shah & Xie 2018) over per-action bag-of-words indexes (§3.3).
 
 State. A particle filter's per-class score vector s (K,) is read as visual words: its top-M
-classes, with reciprocal-rank weights 1/(rank+1) (rank 0 = best, ties to the lower class index).
+classes of positive score, with reciprocal-rank weights 1/(rank+1) (rank 0 = best, ties to the
+lower class index). A class of score 0 holds no particle and is no word: a state with fewer than
+M scored classes has fewer words (stored as -1 past its last word), so states with few
+hypotheses never share made-up words.
 
 Similarity. sim(x, y) = sum over shared words of w_x * w_y (dot product of the sparse RR vectors).
 It is computed exactly in integers: rank r weighs L // (r+1) with L = lcm(1..M), and the float
@@ -33,8 +36,11 @@ retrieved old item would otherwise keep its first value forever. After an update
 equals the mean of its updated neighbours' q.
 
 Exploration. Episodes are counted from 0; episodes 0..24 (`n_random_episodes`) act uniformly at
-random, later ones are epsilon-greedy with epsilon = 1 / (0.1 (episode + 1) + 1). Greedy ties go
-to the lower action index.
+random, later ones are epsilon-greedy with epsilon = 1 / (0.1 (episode + 1) + 1). Greedy ties
+(equal Q, e.g. every action at `q_init` when no item shares a word with the state) are broken
+uniformly at random, never by action index, from the planner's tie stream of the episode
+(``egoloc.streams`` "planner_ties", keyed by the episode index and restarted by
+``begin_episode``), so an episode replays alike whichever episodes the planner played before.
 
 ``Planner`` is the interface the robot drives (NNQPlanner and the policy study's fixed
 policies satisfy it). Why M = 8 and P = 16, with the measurements: docs/design/planner.md.
@@ -47,9 +53,10 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
+from egoloc import streams
 from egoloc.fileio import ArtifactError, read_npz, write_npz
 
-FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
+FORMAT_VERSION = 3   # 2: a checksummed egoloc.fileio artifact; 3: -1 past an item's last word
 _MAX_M = 20  # M * lcm(1..M)^2 must fit in int64
 
 
@@ -68,8 +75,11 @@ def epsilon(episode, n_random_episodes=25):
 
 @runtime_checkable
 class Planner(Protocol):
-    """What the robot asks of a planner: an action index for a state (K,) of class scores.
-    A learning planner also has ``update(s, a, r, s_next, done)``."""
+    """What the robot asks of a planner: ``begin_episode(index)`` before each episode, then an
+    action index for each state (K,) of class scores. A learning planner also has
+    ``update(s, a, r, s_next, done)``."""
+
+    def begin_episode(self, episode: int) -> None: ...
 
     def act(self, scores, episode: int, greedy: bool = False) -> int: ...
 
@@ -94,13 +104,14 @@ class Scratch(NamedTuple):
 # ----------------------------------------------------------------------------------- kernels
 @njit(cache=True)
 def _top_words(scores, m):
-    """Classes of the m highest scores, best first; ties to the lower class index."""
-    top = np.empty(m, np.int64)
+    """Classes of the m highest positive scores, best first, ties to the lower class index;
+    -1 fills the ranks past the last positive score."""
+    top = np.full(m, -1, np.int64)
     val = np.empty(m, np.float64)
     n = 0
     for c in range(scores.shape[0]):
         x = scores[c]
-        if n == m and not x > val[m - 1]:
+        if not x > 0.0 or (n == m and not x > val[m - 1]):
             continue
         j = n if n < m else m - 1
         while j > 0 and val[j - 1] < x:
@@ -129,6 +140,8 @@ def _push(item, words, a, index):
     cap = post_ids.shape[2]
     for r in range(words.shape[0]):
         w = words[r]
+        if w < 0:                            # past the state's last word
+            break
         slot = post_count[a, w] % cap
         post_ids[a, w, slot] = item
         post_rank[a, w, slot] = r
@@ -157,6 +170,8 @@ def _knn(words, a, k, wint, index, scratch):
     scanned[0] = 0
     for i in range(words.shape[0]):
         w = words[i]
+        if w < 0:
+            break
         wq = wint[i]
         for j in range(min(post_count[a, w], cap)):
             scanned[0] += 1
@@ -244,13 +259,23 @@ def _update(s, a, r, s_next, done, alpha, gamma, q_init, k, wint, index, scratch
 
 
 # -------------------------------------------------------------------------------- public API
+def greedy_action(q, rng):
+    """argmax of ``q`` (n_actions,); a tie is drawn uniformly with ``rng``, which is only
+    drawn from when there is a tie."""
+    best = np.flatnonzero(q == q.max())
+    return int(best[0]) if len(best) == 1 else int(best[rng.integers(len(best))])
+
+
 def state_words(scores, m):
-    """Top-m classes of `scores` (K,), best first, ties to the lower index, and their
-    reciprocal-rank weights 1/(rank+1): (word_ids int64 (m,), weights float64 (m,))."""
+    """The words of state `scores` (K,): its top-m classes of positive score, best first, ties
+    to the lower index, and their reciprocal-rank weights 1/(rank+1): (word_ids int64 (n,),
+    weights float64 (n,)), n <= m the number of positive scores."""
     scores = np.asarray(scores, dtype=np.float64)
     if not 1 <= m <= scores.shape[0]:
         raise ValueError(f"m={m} must be in 1..{scores.shape[0]}")
-    return _top_words(scores, m), 1.0 / np.arange(1, m + 1)
+    words = _top_words(scores, m)
+    words = words[words >= 0]
+    return words, 1.0 / np.arange(1, len(words) + 1)
 
 
 class NNQPlanner:
@@ -259,7 +284,8 @@ class NNQPlanner:
     n_actions, n_classes: |A| and K.  k: neighbours averaged per Q estimate.  m: words per state
     (<= 20).  alpha, gamma: learning rate and discount.  q_init: Q where no stored item shares a
     word.  posting_cap: ring-buffer length P per (action, word); a query scans <= m * P entries.
-    n_random_episodes: episodes acting at random before epsilon-greedy.  seed: exploration RNG.
+    n_random_episodes: episodes acting at random before epsilon-greedy.  seed: of the planner's
+    own streams (``egoloc.streams``: "planner" for exploration, "planner_ties" for ties).
     """
 
     def __init__(self, n_actions, n_classes, k=4, m=8, alpha=0.1, gamma=0.9, q_init=0.0,
@@ -272,7 +298,8 @@ class NNQPlanner:
         self.alpha, self.gamma, self.q_init = float(alpha), float(gamma), float(q_init)
         self.posting_cap, self.n_random_episodes = int(posting_cap), int(n_random_episodes)
         self.seed = int(seed)
-        self._rng = np.random.default_rng(seed)
+        self._rng = streams.generator(seed, "planner")
+        self._ties = streams.generator(seed, "planner_ties", 0)
         self.word_weights, lcm = int_weights(self.m)
         self.sim_scale = float(lcm * lcm)
         shape = (self.n_actions, self.n_classes)
@@ -314,14 +341,16 @@ class NNQPlanner:
         return scores
 
     def item_words(self, ids):
-        """(len(ids), m) int32 copy of stored items' words, best rank first."""
+        """(len(ids), m) int32 copy of stored items' words, best rank first, -1 past an
+        item's last word."""
         ids = np.asarray(ids, np.int64)
         if ids.size and not (0 <= ids.min() and ids.max() < self._n):
             raise ValueError(f"item ids must be in 0..{self._n - 1}")
         return self._words[ids].copy()
 
     def add_items(self, words, actions, q):
-        """Bulk insert: words (n, m) int32 (word per rank), actions (n,), q (n,)."""
+        """Bulk insert: words (n, m) int32 (word per rank, -1 past an item's last word),
+        actions (n,), q (n,)."""
         words = np.ascontiguousarray(words, dtype=np.int32)
         actions = np.ascontiguousarray(actions, dtype=np.int32)
         q = np.ascontiguousarray(q, dtype=np.float64)
@@ -329,8 +358,10 @@ class NNQPlanner:
         if words.shape != (n, self.m) or actions.shape != (n,) or q.shape != (n,):
             raise ValueError("words must be (n, m), actions and q (n,)")
         if n and not (0 <= actions.min() and actions.max() < self.n_actions
-                      and 0 <= words.min() and words.max() < self.n_classes):
+                      and -1 <= words.min() and words.max() < self.n_classes):
             raise ValueError("action or word id out of range")
+        if n and ((words[:, 1:] >= 0) & (words[:, :-1] < 0)).any():
+            raise ValueError("a word follows a -1 (no word) in an item")
         self._reserve(n)
         s = slice(self._n, self._n + n)
         self._words[s], self._action[s], self._q[s] = words, actions, q
@@ -367,10 +398,15 @@ class NNQPlanner:
                       self._scratch, self._q)
 
     def act(self, scores, episode, greedy=False):
-        """Action for state `scores`: random with probability epsilon(episode), else argmax Q."""
+        """Action for state `scores`: random with probability epsilon(episode), else argmax Q,
+        ties drawn uniformly from the planner's stream."""
         if not greedy and self._rng.random() < epsilon(episode, self.n_random_episodes):
             return int(self._rng.integers(self.n_actions))
-        return int(np.argmax(self.q_values(scores)))
+        return greedy_action(self.q_values(scores), self._ties)
+
+    def begin_episode(self, episode):
+        """Restart the tie stream at that of episode ``episode``."""
+        self._ties = streams.generator(self.seed, "planner_ties", episode)
 
     def update(self, s, a, r, s_next, done):
         """One NNQL step for transition (s, a, r, s_next, done); s_next is unused when done.

@@ -64,6 +64,7 @@ def test_planner_through_the_env_replays_the_direct_path(robot, policy):
         direct = robot.episode(start, "active", np.random.default_rng([7, i]))
         obs, info = env.reset(options={"pose": start, "rng": np.random.default_rng([7, i])})
         actions, reward, done = [], 0.0, False
+        planner.begin_episode(0)
         while not done:
             a = planner.act(obs, 0, greedy=True)
             actions.append(a)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from egoloc.experiments.lab_planner import benchmark_queries, brute_force_topk
-from egoloc.planner import NNQPlanner, epsilon, state_words
+from egoloc.planner import FORMAT_VERSION, NNQPlanner, epsilon, state_words
 
 
 def _tied_states(rng, n, n_classes):
@@ -18,10 +18,15 @@ def test_state_words_small_example():
     np.testing.assert_allclose(weights, [1.0, 1 / 2, 1 / 3])
 
 
-def test_state_words_equals_stable_argsort():
+def test_state_words_equals_stable_argsort_of_the_scored_classes():
     rng = np.random.default_rng(0)
     for s in _tied_states(rng, 50, 40):
-        assert state_words(s, 8)[0].tolist() == np.argsort(-s, kind="stable")[:8].tolist()
+        s[rng.random(40) < 0.9] = 0.0                        # often fewer than 8 scored
+        scored = [c for c in np.argsort(-s, kind="stable") if s[c] > 0][:8]
+        ids, weights = state_words(s, 8)
+        assert ids.tolist() == scored                       # no padding by class 0, 1, ...
+        np.testing.assert_allclose(weights, 1.0 / np.arange(1, len(scored) + 1))
+    assert state_words(np.zeros(40), 8)[0].tolist() == []
 
 
 def test_brute_force_sims_are_rr_dot_products():
@@ -162,7 +167,7 @@ def test_save_load_round_trip(tmp_path):
     meta["version"] = 99
     fields["__meta__"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "future.npz", **fields)
-    with pytest.raises(ValueError, match="format 99, not a planner of format 2"):
+    with pytest.raises(ValueError, match=f"format 99, not a planner of format {FORMAT_VERSION}"):
         NNQPlanner.load(tmp_path / "future.npz")
 
 
@@ -204,3 +209,29 @@ def test_first_items_has_the_index_of_the_planner_after_n_updates():
     ids, _ = early.neighbours(probe, steps[3][1])
     np.testing.assert_array_equal(ids, after_25.neighbours(probe, steps[3][1])[0])
     assert early.q_value(probe, steps[3][1]) == np.mean(full._q[ids])
+
+
+def test_greedy_ties_are_drawn_at_random_from_the_tie_stream_of_the_episode():
+    from scipy.stats import chisquare
+    empty = NNQPlanner(9, 20, seed=3)                  # every action at q_init: a 9-way tie
+    state = np.arange(20, 0, -1.0)
+
+    def episode_actions(planner, index, n=3):
+        planner.begin_episode(index)
+        return [planner.act(state, index, greedy=True) for _ in range(n)]
+
+    picks = np.array([episode_actions(empty, i) for i in range(3000)]).ravel()
+    counts = np.bincount(picks, minlength=9)
+    assert chisquare(counts).pvalue > 1e-3 and counts[0] < 1.3 * len(picks) / 9  # not action 0
+    assert len(set(map(tuple, picks.reshape(-1, 3)))) > 500      # draws differ within episodes
+    # an episode replays alike whatever the planner did before; another seed draws others
+    assert episode_actions(empty, 17) == episode_actions(NNQPlanner(9, 20, seed=3), 17)
+    other = [episode_actions(NNQPlanner(9, 20, seed=4), i) for i in range(20)]
+    assert other != [episode_actions(empty, i) for i in range(20)]
+    # a single best action is taken and draws nothing from the tie stream
+    learnt = NNQPlanner(9, 20, seed=3).add_triplets(state[None], [5], [1.0])
+    learnt.begin_episode(17)
+    assert learnt.act(state, 17, greedy=True) == 5
+    far = np.zeros(20)
+    far[[18, 19]] = 1.0                                 # shares no word with the stored item
+    assert learnt.act(far, 17, greedy=True) == episode_actions(empty, 17, 1)[0]

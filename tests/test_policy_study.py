@@ -1,6 +1,10 @@
+import math
+
 import numpy as np
+import pytest
 
 from egoloc.experiments.common import mcnemar_p
+from egoloc.episode import TABLE1_ACTIONS
 from egoloc.experiments.policy_study import BlindPlanner, FixedAction, StudyConfig, policies
 from egoloc.planner import NNQPlanner
 
@@ -26,9 +30,20 @@ def test_blind_planner_ignores_the_state_and_learns_the_best_action():
     assert FixedAction(4).act(None, 0) == 4
 
 
-def test_every_policy_is_named_once():
-    names = policies(StudyConfig())
-    assert len(names) == len(set(names)) == 2 + 9 + 1 + 2 + 1 + 1
+def plain_mcnemar_p(x, y):
+    """Exact two-sided McNemar p written out from the discordant pairs: twice the smaller
+    binomial(b + c, 1/2) tail, at most 1; an independent reference for ``mcnemar_p``."""
+    b, c = sum(1 for u, v in zip(x, y) if u and not v), sum(1 for u, v in zip(x, y) if v and not u)
+    n = b + c
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2 ** n)
+
+
+def test_every_policy_of_the_config_is_studied_once():
+    cfg = StudyConfig(m_values=(2, 5), cap_values=(32, 128))
+    names = policies(cfg)
+    assert len(names) == len(set(names))
+    assert {"M=2", "M=5", "P=32", "P=128", "table1", "passive", "single", "blind"} <= set(names)
+    assert {n for n in names if n.startswith("always ")} == {f"always {a}" for a in range(len(TABLE1_ACTIONS))}
 
 
 def test_summary_tests_every_policy_against_passive_and_the_table1_planner(tmp_path):
@@ -44,8 +59,8 @@ def test_summary_tests_every_policy_against_passive_and_the_table1_planner(tmp_p
     saved = json.loads((tmp_path / "results.json").read_text())["summary"]["gcn"]
     by = {r["policy"]: np.array(r["success"]) for r in results}
     for name, row in saved.items():
-        assert row["p_vs_passive"] == mcnemar_p(by[name], by["passive"])
-        assert row["p_vs_table1"] == mcnemar_p(by[name], by["table1"])
+        assert row["p_vs_passive"] == pytest.approx(plain_mcnemar_p(by[name], by["passive"]))
+        assert row["p_vs_table1"] == pytest.approx(plain_mcnemar_p(by[name], by["table1"]))
         assert row["top1"] == 100 * by[name].mean()
     assert saved["table1"]["p_vs_table1"] == 1.0
     assert "p vs Table 1 planner" in text and (tmp_path / "study.md").read_text() == text

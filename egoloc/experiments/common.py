@@ -11,8 +11,9 @@ import numpy as np
 # Bump when the method (filter, planner, episode loop) changes what a run measures. Every run's
 # metrics record it with the simulator version, so results of different versions never mix.
 # 2: the filter lives in the robot's world (one free space, drives that stop at obstacles, the
-# commanded action as odometry, ties that ignore class ids).
-METHOD_VERSION = 2
+# commanded action as odometry, ties that ignore class ids). 3: greedy planner ties drawn at
+# random, no padding words, every stream from the table of egoloc.streams.
+METHOD_VERSION = 3
 
 
 def results_version():
@@ -21,17 +22,10 @@ def results_version():
     return {"sim_version": SIM_VERSION, "method_version": METHOD_VERSION}
 
 
-# The one table of random streams: np.random.default_rng([seed, STREAMS[name], *index]).
-# Start poses of Table 1's training / test episodes and of the policy study's validation
-# episodes, the per-episode noise streams, the long-term walk and the benchmark.
-STREAMS = {"train_starts": 10, "test_starts": 11, "val_starts": 12,
-           "train_episode": 20, "test_episode": 30, "longterm": 40,
-           "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "kidnap": 70}
-
-
 def stream(seed, name, *index):
-    """The generator of random stream ``name`` (a key of STREAMS), e.g. of one episode."""
-    return np.random.default_rng([seed, STREAMS[name], *index])
+    """The generator of random stream ``name`` of ``egoloc.streams``, e.g. of one episode."""
+    from egoloc.streams import generator
+    return generator(seed, name, *index)
 
 
 def start_poses(ws, n, seed, name):

@@ -32,18 +32,25 @@ def synthetic_words(n, n_classes, m, seed):
     return out
 
 
+def _rr_vector(scores, n_classes, wint):
+    """Dense integer RR weights of a state: its classes of positive score ranked by a stable
+    sort, the first len(wint) of them weighted wint[rank], every other class 0."""
+    out = np.zeros(n_classes, np.int64)
+    ranked = [c for c in np.argsort(-scores, kind="stable") if scores[c] > 0][:len(wint)]
+    out[ranked] = wint[:len(ranked)]
+    return out
+
+
 def brute_force_topk(query_scores, stored_states, k, m):
-    """Reference search: dense RR vectors of the top-m words of every stored state (N, K),
+    """Reference search: dense RR vectors of the top-m scored words of every stored state (N, K),
     all N dot products, best k first (ties to the lower row). Only rows sharing a word with the
     query are returned: (ids int64 (<=k,), sims float64 (<=k,)), exact as in the planner's index."""
     stored_states = np.asarray(stored_states, dtype=np.float64)
     n, n_classes = stored_states.shape
     wint, lcm = int_weights(m)
-    rows = np.argsort(-stored_states, axis=1, kind="stable")[:, :m]
-    dense = np.zeros((n, n_classes), np.int64)
-    np.put_along_axis(dense, rows, wint[None, :], axis=1)
-    query = np.zeros(n_classes, np.int64)
-    query[np.argsort(-np.asarray(query_scores, dtype=np.float64), kind="stable")[:m]] = wint
+    dense = np.array([_rr_vector(s, n_classes, wint) for s in stored_states]).reshape(
+        n, n_classes)
+    query = _rr_vector(np.asarray(query_scores, dtype=np.float64), n_classes, wint)
     sims = dense @ query
     order = np.lexsort((np.arange(n), -sims))
     ids = order[sims[order] > 0][:k]

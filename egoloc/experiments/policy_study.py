@@ -2,7 +2,7 @@
 episodes, written to ``runs/policy_study/WS/``.
 
 Validation episodes draw start poses and noise from their own random streams
-(``val_starts``, ``val_episode`` in ``common.STREAMS``), apart from Table 1's training and test
+(``val_starts``, ``val_episode`` in ``egoloc.streams``), apart from Table 1's training and test
 episodes, so nothing here is tuned on the test set. For one workspace and each classifier, every policy runs the same validation
 episodes:
 
@@ -59,6 +59,9 @@ class FixedAction:
     def __init__(self, action):
         self.action = action
 
+    def begin_episode(self, episode):
+        pass
+
     def act(self, scores, episode, greedy=False):
         return self.action
 
@@ -68,6 +71,9 @@ class BlindPlanner:
     def __init__(self, planner):
         self.planner = planner
         self.state = np.arange(planner.n_classes, 0, -1, dtype=np.float64)
+
+    def begin_episode(self, episode):
+        self.planner.begin_episode(episode)
 
     def act(self, scores, episode, greedy=False):
         return self.planner.act(self.state, episode, greedy)
@@ -83,6 +89,9 @@ class GapRecorder:
     """Wraps a planner at test time and records, per decision, best minus second-best Q."""
     def __init__(self, planner):
         self.planner, self.gaps = planner, []
+
+    def begin_episode(self, episode):
+        self.planner.begin_episode(episode)
 
     def act(self, scores, episode, greedy=False):
         q = np.sort(self.planner.q_values(scores))

@@ -189,7 +189,7 @@ def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
     rows = []
     for i in range(first, last):
         pose, rng = test_episode(robot.ws, cfg, i)
-        res = robot.episode(pose, mode, rng)
+        res = robot.episode(pose, mode, rng, episode_index=i)
         end = res.cycles[-1]
         rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
                      "episode": i, "success": int(res.success), "top1": end.top1,
@@ -515,7 +515,7 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
         robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
     ws = robot.ws
     start, rng = test_episode(ws, cfg, index)
-    res = robot.episode(start, mode, rng, record=True)
+    res = robot.episode(start, mode, rng, episode_index=index, record=True)
     lines = [f"{ws.name} {mode} {clf_name}, test episode {index}:"]
     for t, c in enumerate(res.cycles):
         act = TABLE1_ACTIONS[c.action] if c.action >= 0 else None

@@ -1,0 +1,35 @@
+"""The one table of random streams: every generator egoloc draws from comes from here.
+
+``generator(seed, name, *index)`` is ``np.random.default_rng([seed, STREAMS[name],
+len(index), *index])``: the run's seed, the component's own id, then its indices (split,
+block, episode). NumPy's seed sequences ignore trailing zeros (``default_rng([s, 1, 0])``
+draws what ``default_rng([s, 1])`` does, and ``default_rng(0)`` what ``default_rng([0, 0])``
+does), so the index count sits before the indices: two different (name, index) keys never
+give the same stream, and no component shares a stream with another for any seed.
+"""
+import numpy as np
+
+STREAMS = {
+    # datasets (egoloc.dataset); index: split (0 train, 1 test) [, block]
+    "dataset_poses": 1,          # the free poses of a split
+    "dataset_resample": 2,       # poses redrawn where the raster finds no place
+    "dataset_noise": 3,          # the per-view segmentation noise of a block of views
+    # the simulator's segmentation noise (egoloc.workspace.noise)
+    "noise_objects": 4,          # which objects are misread persistently, and as what
+    "noise_views": 5,            # per-view draws when the caller gives no generator
+    # the robot
+    "filter": 6,                 # the particle filter's scatter, motion noise, resampling
+    "planner": 7,                # exploration
+    "planner_ties": 8,           # index: episode; ties between the best actions
+    # experiments (egoloc.experiments); index: episode, or none
+    "train_starts": 10, "test_starts": 11, "val_starts": 12,
+    "train_episode": 20, "test_episode": 30, "longterm": 40,
+    "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "kidnap": 70,
+}
+
+
+def generator(seed, name, *index):
+    """The generator of stream ``name`` (a key of STREAMS) for ``seed`` and ``index``."""
+    if name not in STREAMS:
+        raise ValueError(f"unknown random stream {name!r}; streams are {', '.join(STREAMS)}")
+    return np.random.default_rng([int(seed), STREAMS[name], len(index), *map(int, index)])
