@@ -77,14 +77,18 @@ def _worker_signals():
 
 
 def _call(fn, args, numba_threads):
-    """A job as a worker runs it: threads set, then fn(*args)."""
+    """A job as a worker runs it: threads set, then fn(*args); returns (its result, its wall
+    seconds, the CPU seconds of the process meanwhile, all threads)."""
     global _in_job
+    import time
     from threadpoolctl import threadpool_limits
     set_threads(numba_threads)
     _in_job = True
     try:
         with threadpool_limits(1, user_api="blas"):
-            return fn(*args)
+            wall, cpu = time.perf_counter(), time.process_time()
+            result = fn(*args)
+            return result, time.perf_counter() - wall, time.process_time() - cpu
     except BaseException:
         if _stopping:          # _Stopped, or what a Numba callback made of it: the job's
             os._exit(143)      # atomic writes have cleaned up on the way here
@@ -110,10 +114,12 @@ def _died(who, lost, jobs, name):
 class Runner:
     """Runs lists of jobs on one backend (see the module); ``map`` keeps their order. Local
     workers are started at the first ``map`` and kept for the next ones until ``close`` (or
-    the end of the ``with`` block, or of the program)."""
+    the end of the ``with`` block, or of the program). After a ``map``, ``seconds`` holds
+    each job's (wall, CPU) seconds as its worker measured them, in the order of the jobs."""
 
     def __init__(self, jobs=None, scheduler=None):
         self._pool = None
+        self.seconds = []
         if jobs is not None and scheduler:
             raise ValueError("--jobs and --scheduler exclude each other: the jobs run either "
                              "on local workers or on the Dask cluster")
@@ -176,17 +182,21 @@ class Runner:
         name = name or (lambda job: "")
         sizes = [size(j) if size else 1 for j in jobs]
         bar = tqdm(total=sum(sizes), desc=desc, unit=unit, disable=not progress or not jobs)
+        self.seconds = [None] * len(jobs)
 
-        def arrived(i, result):
+        def arrived(i, timed):
+            result, *self.seconds[i] = timed
             bar.update(sizes[i])
             if done is not None:
                 done(i, result)
         try:
             if self.scheduler:
-                return self._dask(fn, jobs, name, arrived)
-            if self.jobs == 1 or len(jobs) <= 1:
-                return self._here(fn, jobs, arrived)
-            return self._local(fn, jobs, name, arrived)
+                out = self._dask(fn, jobs, name, arrived)
+            elif self.jobs == 1 or len(jobs) <= 1:
+                out = self._here(fn, jobs, arrived)
+            else:
+                out = self._local(fn, jobs, name, arrived)
+            return [timed[0] for timed in out]
         finally:
             bar.close()
 

@@ -37,6 +37,26 @@ def test_results_come_back_in_the_order_of_the_jobs():
         assert sorted(arrived) == [(x, x * x) for x in range(12)]
 
 
+def _sleep_or_spin(kind, seconds):
+    """Sleep ``seconds``, or spin until this process has used ``seconds`` of CPU."""
+    c0 = time.process_time()
+    if kind == "sleep":
+        time.sleep(seconds)
+    while kind == "spin" and time.process_time() - c0 < seconds:
+        pass
+    return kind
+
+
+def test_each_job_reports_its_wall_and_cpu_seconds():
+    jobs = [("sleep", 0.3), ("spin", 0.3)]
+    for runner in (Runner(1), Runner(2)):
+        with runner:
+            assert runner.map(_sleep_or_spin, jobs, progress=False) == ["sleep", "spin"]
+            (sleep_wall, sleep_cpu), (spin_wall, spin_cpu) = runner.seconds
+        assert sleep_wall >= 0.3 and sleep_cpu < 0.1
+        assert spin_cpu >= 0.3 and spin_wall >= spin_cpu - 0.01
+
+
 def test_a_worker_that_dies_fails_the_run_naming_the_job():
     with pytest.raises(JobError, match=r"died; unfinished jobs?: .*1 \(x=1\)"):
         Runner(2).map(_die, [(0,), (1,), (2,)], progress=False, name=lambda j: f"(x={j[0]})")
@@ -111,8 +131,14 @@ def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     first = _table1(tmp_path, Runner(1))
     out = tmp_path / "table1"
     again = _table1(tmp_path, Runner(1))
-    timing = json.loads((out / "timing.json").read_text())["jobs"]
+    saved = json.loads((out / "timing.json").read_text())
+    timing = saved["jobs"]
     assert all(p.get("reused") for p in timing["planners"] + timing["classifiers"])
+    phases = saved["phases"]                   # the phase table of this (reusing) run
+    assert set(phases) >= {"datasets", "classifiers", "planners", "test episodes"}
+    assert phases["test episodes"]["cpu_seconds"]["ws806"] > 0
+    assert 0 < phases["test episodes"]["wall_seconds"] < saved["wall_seconds"]
+    assert "| test episodes |" in (out / "timing.md").read_text()
     assert again == first                      # the same results from the reused files
     # a classifier is reused only when its own file says it was made with these settings
     # from this dataset, and its run completed

@@ -33,7 +33,7 @@ def test_test_episodes_share_start_poses_whatever_their_number(ws801):
     start, rng = table1.test_episode(ws801, cfg, 7)
     all_starts = common.start_poses(ws801, 50, cfg.seed, "test_starts")
     np.testing.assert_array_equal(start, all_starts[7])
-    assert rng.random() == np.random.default_rng([cfg.seed, 30, 7]).random()
+    assert rng.random() == np.random.default_rng([cfg.seed, 30, 1, 7]).random()   # egoloc.streams
 
 
 def test_table_is_rebuilt_from_the_written_files(tmp_path):

@@ -360,9 +360,12 @@ def rebuild(out="runs/table1"):
     except (ValueError, KeyError, TypeError) as e:
         raise ArtifactError(f"{out}/metrics.json is damaged or not Table 1's "
                             f"({type(e).__name__}); rerun `make reproduce`") from None
-    return write_outputs(load_rows(os.path.join(out, "episodes.csv")), jobs, cfg, out,
-                         timing["wall_seconds"], old.get("version"), timing["jobs"],
-                         timing["runner"])
+    metrics = write_outputs(load_rows(os.path.join(out, "episodes.csv")), jobs, cfg, out,
+                            timing["wall_seconds"], old.get("version"), timing["jobs"],
+                            timing["runner"])
+    if "phases" in timing:
+        _write_timing(out, timing["phases"], timing["wall_seconds"])
+    return metrics
 
 
 def run(config=Table1Config(), out="runs/table1", data_root="data", runs_root="runs/train",
@@ -401,13 +404,17 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
                 claim_output(classifiers.run_dir(ws, clf, root=runs_root),
                              _train_config(config, ws, clf), force)
     t0 = time.perf_counter()
+    phases = {}
     checksums = {}                           # (data_root, dataset config) -> checksum
     for config, _, data_root, _ in plans:
         for ws in config.workspaces:
             dcfg = _train_config(config, ws, config.classifiers[0]).dataset_config()
             if (data_root, dcfg) not in checksums:
+                t_ws = time.perf_counter()
                 checksums[data_root, dcfg] = dataset.get(dcfg, root=data_root,
                                                          runner=runner).checksum
+                _add_phase(phases, "datasets", ws, sum(c for _, c in runner.seconds),
+                           time.perf_counter() - t_ws)
     cells = [(p, ws, clf) for p, (config, *_) in enumerate(plans)
              for ws in config.workspaces for clf in config.classifiers]
     trainings = {}                           # one job per classifier folder and setting
@@ -424,9 +431,27 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
         if folders.setdefault(folder, tcfg) != tcfg:
             raise ValueError(f"two runs would train different classifiers into {folder}: "
                              f"give them different runs_root folders")
-    trained = dict(zip(trainings, runner.map(
-        _classifier_job, list(trainings.values()), desc="classifiers",
-        name=lambda job: f"({job[1]}, {job[2]} in {job[4]})")))
+    # one job per classifier: train it, then the planners of every run that uses it, so that
+    # a worker goes on with planners while the other still trains a long classifier; the
+    # longest first (the GCNs of the largest training sets)
+    active = {key: [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes
+                    and (plans[p][3], _train_config(plans[p][0], ws, clf)) == key]
+              for key in trainings}
+    keys = sorted(trainings, key=lambda k: (k[1].classifier != "gcn", -k[1].n_train))
+    t_round = time.perf_counter()
+    done = runner.map(_training_job, [
+        (trainings[k], [(plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
+                        for p, ws, clf in active[k]]) for k in keys],
+        desc="classifiers and planners",
+        name=lambda job: f"({job[0][1]}, {job[0][2]} in {job[0][4]})")
+    phases[SHARED_ROUND] = {"wall_seconds": time.perf_counter() - t_round}
+    trained, planners = {}, {}
+    for k, (clf_result, planner_results, cpu) in zip(keys, done):
+        trained[k] = clf_result
+        _add_phase(phases, "classifiers", k[1].workspace, cpu[0])
+        _add_phase(phases, "planners", k[1].workspace, cpu[1])
+        for (p, ws, clf), result in zip(active[k], planner_results):
+            planners[p, ws, clf] = result
     clf_metrics, seen = {}, set()
     for p, ws, clf in cells:                 # runs after the first that use one are marked
         config, _, _, runs_root = plans[p]
@@ -434,13 +459,8 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
         clf_metrics.setdefault(p, []).append(
             {**trained[key], "reused": True} if key in seen else dict(trained[key]))
         seen.add(key)
-    active = [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes]
-    planners = {}
-    for (p, ws, clf), result in zip(active, runner.map(
-            _planner_job, [(plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
-                           for p, ws, clf in active], desc="planner training",
-            name=lambda job: f"({job[1]}, {job[2]} of {job[4]})")):
-        planners.setdefault(p, []).append(result)
+    planners = {p: [planners[c] for c in cells if c[0] == p and c in planners]
+                for p in range(len(plans))}
     blocks = [(p, (config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
                    runs_root, out))
               for p, (config, out, _, runs_root) in enumerate(plans)
@@ -461,9 +481,69 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
             if written is not None:
                 written(p, metrics[p])
 
+    t_round = time.perf_counter()
     runner.map(_test_job, [job for _, job in blocks], desc="test episodes", done=arrived,
                name=lambda j: f"({j[1]}, {j[2]}, {j[3]}, {j[4]}.. of {j[7]})")
+    for (_, job), (_, cpu) in zip(blocks, runner.seconds):
+        _add_phase(phases, "test episodes", job[1], cpu)
+    phases["test episodes"]["wall_seconds"] = time.perf_counter() - t_round
+    for p, (_, out, _, _) in enumerate(plans):   # the pool's phases, once all have run
+        _write_timing(out, phases, time.perf_counter() - t0)
     return metrics
+
+
+def _training_job(classifier_args, planner_args):
+    """``_classifier_job``, then ``_planner_job`` for each of ``planner_args``; returns
+    (the classifier's metrics, the planners' results, (CPU seconds of the classifier, of
+    the planners))."""
+    c0 = time.process_time()
+    metrics = _classifier_job(*classifier_args)
+    c1 = time.process_time()
+    planners = [_planner_job(*args) for args in planner_args]
+    return metrics, planners, (c1 - c0, time.process_time() - c1)
+
+
+def _add_phase(phases, phase, ws, cpu_seconds, wall_seconds=None):
+    """Add a job's CPU seconds (and a wall time) to ``phases[phase]`` of workspace ``ws``."""
+    entry = phases.setdefault(phase, {})
+    cpu = entry.setdefault("cpu_seconds", {})
+    cpu[ws] = cpu.get(ws, 0.0) + cpu_seconds
+    if wall_seconds is not None:
+        entry["wall_seconds"] = entry.get("wall_seconds", 0.0) + wall_seconds
+
+
+PHASES = ("datasets", "classifiers", "planners", "test episodes")
+SHARED_ROUND = "classifiers and planners"    # one round of jobs: wall time of both together
+
+
+def phases_markdown(phases, wall_s):
+    """The phase table: CPU seconds per phase and preset (all threads of every job), the
+    phases' wall times (classifiers and planners share one), and the whole run's."""
+    names = sorted({ws for p in phases.values() for ws in p.get("cpu_seconds", {})})
+    lines = ["| phase | " + " | ".join(names) + " | CPU s, all | wall s |",
+             "|---|" + "---|" * (len(names) + 2)]
+    for phase in PHASES:
+        cpu = phases.get(phase, {}).get("cpu_seconds", {})
+        shared = phase in ("classifiers", "planners")
+        wall = phases.get(SHARED_ROUND if shared else phase, {}).get("wall_seconds")
+        wall_text = "" if wall is None else f"{wall:.0f}" + (f" ({SHARED_ROUND})" if shared
+                                                             else "")
+        lines.append(f"| {phase} | " + " | ".join(f"{cpu.get(ws, 0.0):.0f}" for ws in names)
+                     + f" | {sum(cpu.values()):.0f} | {wall_text} |")
+    lines.append("| **whole run** | " + " | " * len(names) + f" | **{wall_s:.0f}** |")
+    return "\n".join(lines)
+
+
+def _write_timing(out, phases, wall_s):
+    """The phase table into ``out``: timing.json's "phases" and timing.md."""
+    path = os.path.join(out, "timing.json")
+    with open(path) as f:
+        timing = json.load(f)
+    write_json(path, {**timing, "phases": phases})
+    write_text(os.path.join(out, "timing.md"),
+               "# Where the time went\n\nCPU seconds of every job (all its threads) per phase "
+               "and preset, and wall seconds per phase, from timing.json.\n\n"
+               + phases_markdown(phases, wall_s) + "\n")
 
 
 def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner):
