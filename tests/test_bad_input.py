@@ -18,7 +18,7 @@ from egoloc import classifiers, dataset
 from egoloc.cli import main
 from egoloc.experiments.common import planner_path, planner_provenance
 from egoloc.fileio import atomic, read_npz, write_npz
-from egoloc.planner import NNQPlanner
+from egoloc.planners import NNQPlanner
 
 SMALL = ["--train", "200", "--test", "50", "--epochs", "1"]
 

@@ -7,8 +7,8 @@ from gymnasium.utils.env_checker import check_env
 
 from egoloc import env as egoloc_env
 from egoloc.episode import TABLE1_ACTIONS, Robot
-from egoloc.experiments.policy_study import FixedAction
-from egoloc.planner import NNQPlanner
+from egoloc.planners import FixedAction
+from egoloc.planners import NNQPlanner
 from egoloc.rrpf import RRPF
 from egoloc.workspace import SegmentationNoise
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from egoloc.episode import TABLE1_ACTIONS, Robot
-from egoloc.planner import NNQPlanner
+from egoloc.planners import NNQPlanner
 from egoloc.rrpf import RRPF
 from egoloc.workspace import SegmentationNoise
 

@@ -131,7 +131,7 @@ def test_recorded_motion_matches_a_plain_nearest_pose_search(recording):
 def test_a_lattice_recording_runs_dataset_training_and_every_episode_mode(recording, tmp_path):
     from egoloc import classifiers
     from egoloc.episode import MODES, TABLE1_ACTIONS, Robot
-    from egoloc.planner import NNQPlanner
+    from egoloc.planners import NNQPlanner
     from egoloc.rrpf import RRPF
     cfg = dataset.DatasetConfig(recording, n_test=10_000)
     rec = workspace.load(recording)

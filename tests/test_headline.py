@@ -6,7 +6,7 @@ from scipy.stats import binomtest
 from egoloc.episode import Robot
 from egoloc.histogram import HistogramClassifier
 from egoloc.places import GridPlaces
-from egoloc.planner import NNQPlanner, state_words
+from egoloc.planners.nnql import NNQPlanner, state_words
 from egoloc.rrpf import RRPF
 from egoloc.scene_graph import parse
 

@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from egoloc.classifiers import Classifier
-from egoloc.experiments.policy_study import BlindPlanner, FixedAction, GapRecorder
+from egoloc.experiments.policy_study import BlindPlanner, GapRecorder
+from egoloc.planners import FixedAction
 from egoloc.gcn import GCNClassifier, GCNConfig
 from egoloc.histogram import HistogramClassifier
-from egoloc.planner import NNQPlanner, Planner
+from egoloc.planners import NNQPlanner, Planner
 
 LIGHT = ("egoloc", "egoloc.labels", "egoloc.scene_graph", "egoloc.places", "egoloc.rrpf",
-         "egoloc.planner", "egoloc.histogram", "egoloc.classifiers", "egoloc.episode",
+         "egoloc.planners", "egoloc.histogram", "egoloc.classifiers", "egoloc.episode",
          "egoloc.workspace.motion")
 HEAVY = ("torch", "sklearn", "cv2", "matplotlib", "egoloc.workspace.render", "egoloc.gcn")
 

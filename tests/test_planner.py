@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from egoloc.experiments.lab_planner import benchmark_queries, brute_force_topk
-from egoloc.planner import FORMAT_VERSION, NNQPlanner, epsilon, state_words
+from egoloc.planners.nnql import FORMAT_VERSION, NNQPlanner, epsilon, state_words
 
 
 def _tied_states(rng, n, n_classes):

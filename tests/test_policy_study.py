@@ -5,8 +5,9 @@ import pytest
 
 from egoloc.experiments.common import mcnemar_p
 from egoloc.episode import TABLE1_ACTIONS
-from egoloc.experiments.policy_study import BlindPlanner, FixedAction, StudyConfig, policies
-from egoloc.planner import NNQPlanner
+from egoloc.experiments.policy_study import BlindPlanner, StudyConfig, policies
+from egoloc.planners import FixedAction
+from egoloc.planners import NNQPlanner
 
 
 def test_mcnemar_exact_small_example():

@@ -88,7 +88,7 @@ def planner_provenance(ws_name, clf):
 def load_planner(table1_dir, ws_name, clf_name, clf):
     """The Table 1 planner of (workspace, classifier), verified against ``clf``: a planner
     trained on another classifier (retrained since) or by another version is refused."""
-    from egoloc.planner import NNQPlanner
+    from egoloc.planners import NNQPlanner
     path = planner_path(table1_dir, ws_name, clf_name)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no trained planner at {path}; run `make reproduce` first")
@@ -107,7 +107,7 @@ def make_robot(ws_name, clf_name, actions, n_particles=10_000, n_cycles=4, seed=
     from egoloc import classifiers, workspace
     from egoloc.episode import Robot
     from egoloc.places import GridPlaces
-    from egoloc.planner import NNQPlanner
+    from egoloc.planners import NNQPlanner
     from egoloc.rrpf import RRPF
     from egoloc.workspace import SegmentationNoise
     ws = workspace.load(ws_name)

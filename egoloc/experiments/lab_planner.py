@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse
 from numba import njit
 
-from egoloc.planner import NNQPlanner, int_weights
+from egoloc.planners.nnql import NNQPlanner, int_weights
 
 @njit(cache=True)
 def synthetic_words(n, n_classes, m, seed):

@@ -32,7 +32,7 @@ from egoloc.experiments.common import (load_planner, mcnemar_p,
 from egoloc.fileio import write_json, write_text
 from egoloc.experiments import table1
 from egoloc.experiments.table1 import Table1Config
-from egoloc.planner import NNQPlanner
+from egoloc.planners import FixedAction, NNQPlanner
 
 
 @dataclass(frozen=True)
@@ -52,18 +52,6 @@ class StudyConfig:
 
 
 RETRAINED = {"M": "m", "P": "posting_cap"}   # policy "M=4" retrains with m=4, "P=16" ...
-
-
-class FixedAction:
-    """A policy that always takes one action."""
-    def __init__(self, action):
-        self.action = action
-
-    def begin_episode(self, episode):
-        pass
-
-    def act(self, scores, episode, greedy=False):
-        return self.action
 
 
 class BlindPlanner:

@@ -150,7 +150,7 @@ def _planner_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
     took then); a damaged or foreign one is announced and retrained (an error without
     ``rebuild``)."""
     from egoloc.fileio import ArtifactError, read_npz, rebuild_or_refuse
-    from egoloc.planner import FORMAT_VERSION
+    from egoloc.planners.nnql import FORMAT_VERSION
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
     settings = {k: getattr(cfg, k) for k in PLANNER_SETTINGS}
     path = planner_path(out, ws_name, clf_name)

@@ -42,19 +42,19 @@ uniformly at random, never by action index, from the planner's tie stream of the
 (``egoloc.streams`` "planner_ties", keyed by the episode index and restarted by
 ``begin_episode``), so an episode replays alike whichever episodes the planner played before.
 
-``Planner`` is the interface the robot drives (NNQPlanner and the policy study's fixed
-policies satisfy it). Why M = 8 and P = 16, with the measurements: docs/design/planner.md.
+This is the paper's planner ("nnql" in ``egoloc.planners``). Why M = 8 and P = 16, with the measurements: docs/design/planner.md.
 The kernels share the planner's scratch buffers: one planner must not be queried from two
 threads at once.
 """
 import math
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from egoloc import streams
 from egoloc.fileio import ArtifactError, read_npz, write_npz
+from egoloc.planners.base import greedy_action
 
 FORMAT_VERSION = 3   # 2: a checksummed egoloc.fileio artifact; 3: -1 past an item's last word
 _MAX_M = 20  # M * lcm(1..M)^2 must fit in int64
@@ -71,17 +71,6 @@ def epsilon(episode, n_random_episodes=25):
     if episode < n_random_episodes:
         return 1.0
     return 1.0 / (0.1 * (episode + 1) + 1.0)
-
-
-@runtime_checkable
-class Planner(Protocol):
-    """What the robot asks of a planner: ``begin_episode(index)`` before each episode, then an
-    action index for each state (K,) of class scores. A learning planner also has
-    ``update(s, a, r, s_next, done)``."""
-
-    def begin_episode(self, episode: int) -> None: ...
-
-    def act(self, scores, episode: int, greedy: bool = False) -> int: ...
 
 
 class Index(NamedTuple):
@@ -259,13 +248,6 @@ def _update(s, a, r, s_next, done, alpha, gamma, q_init, k, wint, index, scratch
 
 
 # -------------------------------------------------------------------------------- public API
-def greedy_action(q, rng):
-    """argmax of ``q`` (n_actions,); a tie is drawn uniformly with ``rng``, which is only
-    drawn from when there is a tie."""
-    best = np.flatnonzero(q == q.max())
-    return int(best[0]) if len(best) == 1 else int(best[rng.integers(len(best))])
-
-
 def state_words(scores, m):
     """The words of state `scores` (K,): its top-m classes of positive score, best first, ties
     to the lower index, and their reciprocal-rank weights 1/(rank+1): (word_ids int64 (n,),

@@ -1,0 +1,17 @@
+"""Planners: what the robot does next, given its filter's class scores.
+
+Every planner satisfies ``Planner`` (``begin_episode(index)``, then ``act(scores, episode,
+greedy)`` per decision; a learning one also ``update(s, a, r, s_next, done)``), so the robot,
+Table 1 and the policy study drive them alike. One module each:
+
+- ``nnql``: the paper's nearest-neighbour Q-learning (``NNQPlanner``);
+- ``fixed``: the same action every time (``FixedAction``); Table 1's "best fixed" row is
+  the one with the best validation top-1.
+
+A new planner is one module here with a class that satisfies ``Planner``.
+"""
+from egoloc.planners.base import Planner, greedy_action
+from egoloc.planners.fixed import FixedAction
+from egoloc.planners.nnql import NNQPlanner
+
+__all__ = ["Planner", "greedy_action", "FixedAction", "NNQPlanner"]
