@@ -13,10 +13,9 @@ import sys
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.dataset import TRAIN_VIEWS_PER_CLASS, CLASSES, DatasetConfig
-from egoloc.episode import MODES
 from egoloc.experiments.longterm import LongtermConfig
 from egoloc.experiments.policy_study import StudyConfig
-from egoloc.experiments.table1 import Table1Config
+from egoloc.experiments.table1 import MODES, Table1Config
 from egoloc.jobs import JobError
 from egoloc.experiments.train import TrainConfig
 from egoloc.fileio import check_output, check_output_dir

@@ -23,7 +23,7 @@ STREAMS = {
     "planner_ties": 8,           # index: episode; ties between the best actions
     # experiments (egoloc.experiments); index: episode, or none
     "train_starts": 10, "test_starts": 11, "val_starts": 12,
-    "train_episode": 20, "test_episode": 30, "longterm": 40,
+    "train_episode": 20, "test_episode": 30, "longterm": 40, "fixed_choice": 41,
     "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "kidnap": 70,
 }
 

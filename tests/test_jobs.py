@@ -103,7 +103,8 @@ def test_bad_runner_settings_are_refused(monkeypatch):
 
 
 TINY = table1.Table1Config(workspaces=("ws806",), n_train_views=900, n_test_views=100,
-                           n_train_episodes=20, n_test_episodes=24, n_particles=400)
+                           n_train_episodes=20, n_test_episodes=24, n_particles=400,
+                           n_val_episodes=4)
 
 
 def _table1(root, runner):
@@ -124,7 +125,7 @@ def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, 
                                   dashboard_address=None) as cluster:
         on_dask = _table1(tmp_path / "dask", Runner(scheduler=cluster.scheduler_address))
     assert one == two == on_dask
-    assert one["episodes.csv"].count(b"\n") == 1 + 2 * 3 * 24
+    assert one["episodes.csv"].count(b"\n") == 1 + 2 * len(table1.MODES) * 24
 
 
 def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):

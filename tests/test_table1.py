@@ -53,29 +53,37 @@ def plain_mcnemar_p(b, c):
     return min(1.0, 2 * tail)
 
 
-def test_active_against_passive_is_a_paired_mcnemar_test(tmp_path):
+def test_each_row_against_passive_and_the_best_fixed_is_a_paired_mcnemar_test(tmp_path):
     rng = np.random.default_rng(0)
     rows = []
     for ws, p_active in (("ws801", 0.5), ("ws806", 0.3)):
         for i in range(200):
             base = rng.random()
-            for mode, p in (("active", p_active), ("passive", 0.3), ("single", 0.1)):
+            for mode, p in (("active", p_active), ("fixed", 0.4), ("passive", 0.3),
+                            ("single", 0.1)):
                 rows.append({"workspace": ws, "classifier": "gcn", "mode": mode, "episode": i,
                              "success": int(base < p)})
     tests = table1.paired_tests(rows)
+
+    def won(ws, mode):
+        return np.array([r["success"] for r in rows if r["workspace"] == ws and
+                         r["mode"] == mode], bool)
     for ws in ("ws801", "ws806"):
-        t = tests["gcn"][ws]
-        a = np.array([r["success"] for r in rows if r["workspace"] == ws and r["mode"] == "active"])
-        b = np.array([r["success"] for r in rows if r["workspace"] == ws and r["mode"] == "passive"])
-        assert t["active_minus_passive"] == pytest.approx(100 * (a.mean() - b.mean()))
-        assert (t["active_only"], t["passive_only"]) == (int(np.sum(a > b)), int(np.sum(b > a)))
-        assert t["mcnemar_p"] == pytest.approx(plain_mcnemar_p(t["active_only"], t["passive_only"]))
-    assert tests["gcn"]["ws801"]["mcnemar_p"] < 1e-6 and tests["gcn"]["ws806"]["mcnemar_p"] == 1.0
+        for a_mode, b_mode in (("active", "passive"), ("active", "fixed"), ("fixed", "passive")):
+            t = tests["gcn"][ws][f"{a_mode}_vs_{b_mode}"]
+            a, b = won(ws, a_mode), won(ws, b_mode)
+            assert t["difference"] == pytest.approx(100 * (a.mean() - b.mean()))
+            assert (t["a_only"], t["b_only"]) == (int(np.sum(a > b)), int(np.sum(b > a)))
+            assert t["mcnemar_p"] == pytest.approx(plain_mcnemar_p(t["a_only"], t["b_only"]))
+    assert tests["gcn"]["ws801"]["active_vs_passive"]["mcnemar_p"] < 1e-6
+    assert tests["gcn"]["ws806"]["active_vs_passive"]["mcnemar_p"] == 1.0
+    assert tests["gcn"]["ws806"]["active_vs_fixed"]["difference"] < 0
     cfg = table1.Table1Config(workspaces=("ws801", "ws806"), classifiers=("gcn",))
     table1.write_outputs(rows, {}, cfg, str(tmp_path), 1.0)
     saved = json.loads((tmp_path / "metrics.json").read_text())
-    assert saved["active_vs_passive"] == json.loads(json.dumps(tests))
-    assert "+" in (tmp_path / "table1.md").read_text().split("McNemar")[-1]
+    assert saved["paired_tests"] == json.loads(json.dumps(tests))
+    text = (tmp_path / "table1.md").read_text()
+    assert "| GCN | active - fixed |" in text and "best fixed action" in text
     assert table1.rebuild(str(tmp_path)) == table1.summarise(rows)
 
 

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 
 from egoloc.classifiers import NAMES as CLASSIFIERS
-from egoloc.episode import MODES, TABLE1_ACTIONS
+from egoloc.episode import TABLE1_ACTIONS
 from egoloc.experiments.common import (WITHIN_DEG, WITHIN_M, claim_output,
                                        load_planner, make_robot, mcnemar_p, planner_path,
                                        planner_provenance, pose_error_stats, results_version,
@@ -32,6 +32,11 @@ PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
     ("histogram", "single"): (None, 26.0, 19.0, 31.6, None),
 }
 WORKSPACES = ("ws800", "ws801", "ws802", "ws806", "ws808")
+# Table 1's rows: the paper's three (active: the paper's NNQL planner), and the best fixed
+# policy (the one action with the best top-1 on validation episodes, per preset and classifier)
+MODES = ("active", "fixed", "passive", "single")
+ROW_NAMES = {"active": "active (paper NNQL)", "fixed": "best fixed action",
+             "passive": "passive (random actions)", "single": "single view"}
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,7 @@ class Table1Config:
     n_test_episodes: int = 1_000
     n_particles: int = 10_000
     n_cycles: int = 4
+    n_val_episodes: int = 300          # validation episodes per fixed action (the "fixed" row)
     seed: int = 0
     noise_level: float = 1.0           # segmentation noise of the datasets and the episodes
     cell_m: float = 2.0                # the place grid: cell size (m) x heading bin (deg)
@@ -54,7 +60,8 @@ class Table1Config:
     def __post_init__(self):
         from egoloc.workspace.noise import MAX_LEVEL
         lowest = {"n_train_views": 1, "n_test_views": 1, "n_train_episodes": 0,
-                  "n_test_episodes": 1, "n_particles": 1, "n_cycles": 1, "seed": 0}
+                  "n_test_episodes": 1, "n_particles": 1, "n_cycles": 1, "n_val_episodes": 1,
+                  "seed": 0}
         for name, lo in lowest.items():
             value = getattr(self, name)
             if name == "n_train_views" and value is None:
@@ -73,6 +80,8 @@ class Table1Config:
         for name in ("workspaces", "classifiers", "modes"):
             if not getattr(self, name):
                 raise ValueError(f"{name} must not be empty")
+        if unknown := [m for m in self.modes if m not in MODES]:
+            raise ValueError(f"unknown mode {unknown[0]!r}; modes are {', '.join(MODES)}")
         if len(set(self.workspaces)) != len(self.workspaces):
             raise ValueError(f"workspaces must not repeat, got {', '.join(self.workspaces)}")
 
@@ -80,7 +89,7 @@ class Table1Config:
     def quick(cls):
         """Smoke version: the whole pipeline on small numbers (minutes, not an hour)."""
         return cls(n_train_views=2_000, n_test_views=300, n_train_episodes=200,
-                   n_test_episodes=100, n_particles=2_000)
+                   n_test_episodes=100, n_particles=2_000, n_val_episodes=30)
 
     @classmethod
     def load(cls, path):
@@ -179,17 +188,78 @@ def _planner_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
     return record, {"workspace": ws_name, "classifier": clf_name, "train_seconds": seconds}
 
 
+FIXED_SETTINGS = ("n_val_episodes", "n_particles", "n_cycles", "seed", "noise_level", "cell_m",
+                  "bin_deg")
+
+
+def fixed_path(table1_dir, ws_name, clf_name):
+    """Where Table 1 records the best fixed action of (workspace, classifier)."""
+    return planner_path(table1_dir, ws_name, clf_name).removesuffix(".npz") + "-fixed.json"
+
+
+def _fixed_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
+    """Choose the best fixed policy of one (workspace, classifier): every action of
+    TABLE1_ACTIONS taken at every decision on cfg.n_val_episodes validation episodes (the
+    policy study's streams ``val_starts``, ``val_episode``), the best top-1 chosen (a tie
+    drawn from stream ``fixed_choice``); records it and returns (the record, its seconds).
+    A record of the same settings and classifier is reused; a damaged one is announced."""
+    from egoloc.fileio import ArtifactError, rebuild_or_refuse
+    from egoloc.planners import FixedAction, greedy_action
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    settings = {k: getattr(cfg, k) for k in FIXED_SETTINGS}
+    expect = {"classifier_checksum": robot.classifier.checksum_, "settings": settings}
+    path = fixed_path(out, ws_name, clf_name)
+    if os.path.exists(path):
+        try:
+            with open(path) as f:
+                saved = json.load(f)
+            if {k: saved.get(k) for k in expect} == expect:
+                return saved, {"workspace": ws_name, "classifier": clf_name,
+                               "train_seconds": saved["seconds"], "reused": True}
+        except (ValueError, KeyError, TypeError) as e:
+            rebuild_or_refuse("best fixed policy", ArtifactError(
+                f"{path} is damaged ({type(e).__name__})"), rebuild)
+    t0 = time.perf_counter()
+    starts = start_poses(robot.ws, cfg.n_val_episodes, cfg.seed, "val_starts")
+    top1 = []
+    for action in range(len(TABLE1_ACTIONS)):
+        robot.planner = FixedAction(action)
+        top1.append(100.0 * np.mean([
+            robot.episode(pose, "active", stream(cfg.seed, "val_episode", i),
+                          episode_index=i).success for i, pose in enumerate(starts)]))
+    best = greedy_action(np.array(top1), stream(cfg.seed, "fixed_choice"))
+    record = {**expect, "workspace": ws_name, "classifier": clf_name, "action": best,
+              "val_top1": top1, "seconds": time.perf_counter() - t0}
+    write_json(path, record)
+    return record, {"workspace": ws_name, "classifier": clf_name,
+                    "train_seconds": record["seconds"]}
+
+
+def _set_planner(robot, mode, table1_dir, ws_name, clf_name):
+    """Give ``robot`` the planner of row ``mode`` of the Table 1 run in ``table1_dir``."""
+    if mode == "active":
+        robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
+    elif mode == "fixed":
+        from egoloc.planners import FixedAction
+        path = fixed_path(table1_dir, ws_name, clf_name)
+        try:
+            with open(path) as f:
+                robot.planner = FixedAction(json.load(f)["action"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise FileNotFoundError(f"no best fixed action for {ws_name} {clf_name} in {path} "
+                                    f"({type(e).__name__}); run `make reproduce`") from None
+
+
 def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
     """Test episodes first..last-1 of one (workspace, classifier, mode), with the saved
     planner; returns (their rows, the job's seconds)."""
     t0 = time.perf_counter()
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
-    if mode == "active":
-        robot.planner = load_planner(out, ws_name, clf_name, robot.classifier)
+    _set_planner(robot, mode, out, ws_name, clf_name)
     rows = []
     for i in range(first, last):
         pose, rng = test_episode(robot.ws, cfg, i)
-        res = robot.episode(pose, mode, rng, episode_index=i)
+        res = robot.episode(pose, "active" if mode == "fixed" else mode, rng, episode_index=i)
         end = res.cycles[-1]
         rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
                      "episode": i, "success": int(res.success), "top1": end.top1,
@@ -222,40 +292,46 @@ def summarise(rows):
     return metrics
 
 
+COMPARISONS = (("active", "passive"), ("active", "fixed"), ("fixed", "passive"))
+
+
 def paired_tests(rows):
-    """tests[clf][ws] = active against passive on the same test episodes: top-1 difference
-    (points), episodes won by active only / passive only, and the exact McNemar p."""
+    """tests[clf][ws]["A_vs_B"] for each (A, B) of COMPARISONS run on the same test episodes:
+    top-1 difference A - B (points), episodes won by A only / by B only, and the exact
+    McNemar p."""
     won = {}
     for r in rows:
-        if r["mode"] in ("active", "passive"):
-            key = (r["classifier"], r["workspace"])
-            won.setdefault(key, {}).setdefault(r["mode"], {})[int(r["episode"])] = \
-                bool(int(r["success"]))
+        key = (r["classifier"], r["workspace"])
+        won.setdefault(key, {}).setdefault(r["mode"], {})[int(r["episode"])] = \
+            bool(int(r["success"]))
     tests = {}
     for (clf, ws), by_mode in sorted(won.items()):
-        if len(by_mode) < 2:
-            continue
-        ids = sorted(set(by_mode["active"]) & set(by_mode["passive"]))
-        if not ids:
-            continue
-        a = np.array([by_mode["active"][i] for i in ids])
-        b = np.array([by_mode["passive"][i] for i in ids])
-        tests.setdefault(clf, {})[ws] = {
-            "active_minus_passive": 100.0 * (a.mean() - b.mean()),
-            "active_only": int(np.sum(a & ~b)), "passive_only": int(np.sum(~a & b)),
-            "mcnemar_p": mcnemar_p(a, b), "n": len(ids)}
+        for a_mode, b_mode in COMPARISONS:
+            ids = sorted(set(by_mode.get(a_mode, ())) & set(by_mode.get(b_mode, ())))
+            if not ids:
+                continue
+            a = np.array([by_mode[a_mode][i] for i in ids])
+            b = np.array([by_mode[b_mode][i] for i in ids])
+            tests.setdefault(clf, {}).setdefault(ws, {})[f"{a_mode}_vs_{b_mode}"] = {
+                "difference": 100.0 * (a.mean() - b.mean()),
+                "a_only": int(np.sum(a & ~b)), "b_only": int(np.sum(~a & b)),
+                "mcnemar_p": mcnemar_p(a, b), "n": len(ids)}
     return tests
 
 
 def tests_markdown(tests, config):
-    """Active against passive per classifier and workspace: difference and McNemar p."""
-    lines = ["| classifier | " + " | ".join(config.workspaces) + " |",
-             "|---|" + "---|" * len(config.workspaces)]
+    """Each comparison per classifier and workspace: top-1 difference and McNemar p."""
+    lines = ["| classifier | comparison | " + " | ".join(config.workspaces) + " |",
+             "|---|---|" + "---|" * len(config.workspaces)]
     for clf in config.classifiers:
-        cells = [f"{t['active_minus_passive']:+.1f} (p = {t['mcnemar_p']:.2g})"
-                 if (t := tests.get(clf, {}).get(ws)) else "-" for ws in config.workspaces]
-        lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | " + " | ".join(cells)
-                     + " |")
+        for a_mode, b_mode in COMPARISONS:
+            key = f"{a_mode}_vs_{b_mode}"
+            cells = [f"{t['difference']:+.1f} (p = {t['mcnemar_p']:.2g})"
+                     if (t := tests.get(clf, {}).get(ws, {}).get(key)) else "-"
+                     for ws in config.workspaces]
+            if any(c != "-" for c in cells):
+                lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | {a_mode} - "
+                             f"{b_mode} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -269,12 +345,13 @@ def table_markdown(metrics, config):
             cells = []
             for ws in config.workspaces:
                 m = metrics.get(clf, {}).get(mode, {}).get(ws)
-                paper = PAPER[(clf, mode)][WORKSPACES.index(ws)] if ws in WORKSPACES else None
+                paper = (PAPER[(clf, mode)][WORKSPACES.index(ws)]
+                         if ws in WORKSPACES and (clf, mode) in PAPER else None)
                 ours = f"**{m['top1']:.1f}** [{m['lo']:.1f}, {m['hi']:.1f}]" if m else "-"
-                cells.append(f"{ours} (paper {paper if paper is not None else 'N/A'})")
+                cells.append(ours + (f" (paper {paper})" if paper is not None else
+                                     " (paper N/A)" if (clf, mode) in PAPER else ""))
             name = "GCN" if clf == "gcn" else "sem. histo."
-            lines.append(f"| {name} | {mode}{' (ours)' if mode == 'active' else ''} | "
-                         + " | ".join(cells) + " |")
+            lines.append(f"| {name} | {ROW_NAMES[mode]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -309,7 +386,7 @@ def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, r
     metrics = summarise(rows)
     tests = paired_tests(rows)
     write_json(os.path.join(out, "config.json"), asdict(config))
-    write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "active_vs_passive": tests,
+    write_json(os.path.join(out, "metrics.json"), {"top1": metrics, "paired_tests": tests,
                                                    "jobs": extra,
                                                    "version": version or results_version()})
     write_json(os.path.join(out, "timing.json"), {"wall_seconds": wall_s, "runner": runner,
@@ -323,8 +400,9 @@ def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, r
             + (f" (from the start of {pooled} runs pooled on one runner)"
                if (pooled := (timing or {}).get("pooled_runs", 1)) > 1 else "") + ".\n\n"
             + table_markdown(metrics, config) + "\n\n"
-            "Active against passive on the same test episodes: top-1 difference in points "
-            "and the exact paired McNemar p.\n\n" + tests_markdown(tests, config) + "\n\n"
+            "Paired on the same test episodes: top-1 difference in points and the exact "
+            "McNemar p (fixed: the best fixed action on validation episodes).\n\n"
+            + tests_markdown(tests, config) + "\n\n"
             "Metric pose estimate at the last viewpoint (the score-weighted mean position and "
             "circular mean heading of the particles of the top-1 class): median position "
             f"error / median heading error / episodes within {WITHIN_M:g} m and "
@@ -434,24 +512,27 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     # one job per classifier: train it, then the planners of every run that uses it, so that
     # a worker goes on with planners while the other still trains a long classifier; the
     # longest first (the GCNs of the largest training sets)
-    active = {key: [(p, ws, clf) for p, ws, clf in cells if "active" in plans[p][0].modes
-                    and (plans[p][3], _train_config(plans[p][0], ws, clf)) == key]
-              for key in trainings}
+    followups = {key: [(mode, p, ws, clf) for p, ws, clf in cells for mode in FOLLOWUPS
+                       if mode in plans[p][0].modes
+                       and (plans[p][3], _train_config(plans[p][0], ws, clf)) == key]
+                 for key in trainings}
     keys = sorted(trainings, key=lambda k: (k[1].classifier != "gcn", -k[1].n_train))
     t_round = time.perf_counter()
     done = runner.map(_training_job, [
-        (trainings[k], [(plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
-                        for p, ws, clf in active[k]]) for k in keys],
+        (trainings[k], [(mode, (plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild))
+                        for mode, p, ws, clf in followups[k]]) for k in keys],
         desc="classifiers and planners",
         name=lambda job: f"({job[0][1]}, {job[0][2]} in {job[0][4]})")
     phases[SHARED_ROUND] = {"wall_seconds": time.perf_counter() - t_round}
     trained, planners = {}, {}
-    for k, (clf_result, planner_results, cpu) in zip(keys, done):
+    for k, (clf_result, results, cpu) in zip(keys, done):
         trained[k] = clf_result
-        _add_phase(phases, "classifiers", k[1].workspace, cpu[0])
-        _add_phase(phases, "planners", k[1].workspace, cpu[1])
-        for (p, ws, clf), result in zip(active[k], planner_results):
-            planners[p, ws, clf] = result
+        _add_phase(phases, "classifiers", k[1].workspace, cpu["classifier"])
+        for mode, seconds in cpu.items():
+            if mode != "classifier":
+                _add_phase(phases, FOLLOWUP_PHASE[mode], k[1].workspace, seconds)
+        for (mode, p, ws, clf), result in zip(followups[k], results):
+            planners[mode, p, ws, clf] = result
     clf_metrics, seen = {}, set()
     for p, ws, clf in cells:                 # runs after the first that use one are marked
         config, _, _, runs_root = plans[p]
@@ -459,8 +540,8 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
         clf_metrics.setdefault(p, []).append(
             {**trained[key], "reused": True} if key in seen else dict(trained[key]))
         seen.add(key)
-    planners = {p: [planners[c] for c in cells if c[0] == p and c in planners]
-                for p in range(len(plans))}
+    planners = {p: [(mode, planners[mode, *c]) for c in cells for mode in FOLLOWUPS
+                    if c[0] == p and (mode, *c) in planners] for p in range(len(plans))}
     blocks = [(p, (config, ws, clf, mode, a, min(a + TEST_BLOCK, config.n_test_episodes),
                    runs_root, out))
               for p, (config, out, _, runs_root) in enumerate(plans)
@@ -492,15 +573,24 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     return metrics
 
 
-def _training_job(classifier_args, planner_args):
-    """``_classifier_job``, then ``_planner_job`` for each of ``planner_args``; returns
-    (the classifier's metrics, the planners' results, (CPU seconds of the classifier, of
-    the planners))."""
+# what a row needs once its classifier is trained: a planner trained, a fixed action chosen
+FOLLOWUPS = {"active": _planner_job, "fixed": _fixed_job}
+FOLLOWUP_PHASE = {"active": "planners", "fixed": "best fixed choice"}
+
+
+def _training_job(classifier_args, followups):
+    """``_classifier_job``, then each (mode, args) of ``followups`` (``FOLLOWUPS[mode]``);
+    returns (the classifier's metrics, the followups' results, CPU seconds by "classifier"
+    and by mode)."""
     c0 = time.process_time()
     metrics = _classifier_job(*classifier_args)
-    c1 = time.process_time()
-    planners = [_planner_job(*args) for args in planner_args]
-    return metrics, planners, (c1 - c0, time.process_time() - c1)
+    cpu = {"classifier": time.process_time() - c0}
+    results = []
+    for mode, args in followups:
+        c0 = time.process_time()
+        results.append(FOLLOWUPS[mode](*args))
+        cpu[mode] = cpu.get(mode, 0.0) + time.process_time() - c0
+    return metrics, results, cpu
 
 
 def _add_phase(phases, phase, ws, cpu_seconds, wall_seconds=None):
@@ -512,7 +602,7 @@ def _add_phase(phases, phase, ws, cpu_seconds, wall_seconds=None):
         entry["wall_seconds"] = entry.get("wall_seconds", 0.0) + wall_seconds
 
 
-PHASES = ("datasets", "classifiers", "planners", "test episodes")
+PHASES = ("datasets", "classifiers", "planners", "best fixed choice", "test episodes")
 SHARED_ROUND = "classifiers and planners"    # one round of jobs: wall time of both together
 
 
@@ -524,7 +614,7 @@ def phases_markdown(phases, wall_s):
              "|---|" + "---|" * (len(names) + 2)]
     for phase in PHASES:
         cpu = phases.get(phase, {}).get("cpu_seconds", {})
-        shared = phase in ("classifiers", "planners")
+        shared = phase in ("classifiers", "planners", "best fixed choice")
         wall = phases.get(SHARED_ROUND if shared else phase, {}).get("wall_seconds")
         wall_text = "" if wall is None else f"{wall:.0f}" + (f" ({SHARED_ROUND})" if shared
                                                              else "")
@@ -552,11 +642,16 @@ def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner)
     timing = {"classifiers": [{k: m.pop(k) for k in ("workspace", "classifier",
                                                       "train_seconds", "reused") if k in m}
                               for m in clf_metrics],
-              "planners": [p[1] for p in planners],
+              "planners": [r[1] for mode, r in planners if mode == "active"],
+              "best_fixed": [r[1] for mode, r in planners if mode == "fixed"],
               "test_episodes_seconds": sum(seconds for _, seconds in test_blocks)}
     for m, t in zip(clf_metrics, timing["classifiers"]):
         m.update(workspace=t["workspace"], classifier=t["classifier"])
-    extra = {"classifiers": clf_metrics, "episodes": [p[0] for p in planners]}
+    extra = {"classifiers": clf_metrics,
+             "episodes": [r[0] for mode, r in planners if mode == "active"],
+             "best_fixed": [{k: r[0][k] for k in ("workspace", "classifier", "action",
+                                                  "val_top1")}
+                            for mode, r in planners if mode == "fixed"]}
     return write_outputs([r for rows, _ in test_blocks for r in rows], extra, config, out,
                          wall_s, timing={**timing, "pooled_runs": pooled},
                          runner=repr(runner))
@@ -591,11 +686,11 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
         robot = robot_of(cfg, ws_name, clf_name, runs_root)
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{e} (or `make reproduce`, which trains everything)") from None
-    if mode == "active":
-        robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
+    _set_planner(robot, mode, table1_dir, ws_name, clf_name)
     ws = robot.ws
     start, rng = test_episode(ws, cfg, index)
-    res = robot.episode(start, mode, rng, episode_index=index, record=True)
+    res = robot.episode(start, "active" if mode == "fixed" else mode, rng, episode_index=index,
+                        record=True)
     lines = [f"{ws.name} {mode} {clf_name}, test episode {index}:"]
     for t, c in enumerate(res.cycles):
         act = TABLE1_ACTIONS[c.action] if c.action >= 0 else None
