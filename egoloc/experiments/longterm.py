@@ -57,8 +57,9 @@ def default_out(cfg):
 
 
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False):
-    """The walk; writes metrics.json, episodes.csv and path.png into ``out`` (by default
-    ``default_out(cfg)``), which must not hold a walk of other settings unless ``force``."""
+    """The walk; writes metrics.json, episodes.csv, viewpoints.csv (every viewpoint: episode,
+    x, y, theta) and path.png into ``out`` (by default ``default_out(cfg)``), which must not
+    hold a walk of other settings unless ``force``."""
     from egoloc import viz
     from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
 
@@ -72,7 +73,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)
     seen = []                                  # training viewpoints (x, y, theta)
-    rows, path = [], [pose[:2]]
+    rows, path, viewpoints = [], [pose[:2]], []
     t0 = time.perf_counter()
     n_total = cfg.n_train_episodes + cfg.n_eval_episodes
     bar = tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress)
@@ -111,6 +112,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
                      "position_error_m": round(res.cycles[-1].position_error, 4),
                      "heading_error_deg": round(res.cycles[-1].heading_error, 3)})
         path += [c.pose[:2] for c in res.cycles[1:]]
+        viewpoints += [{"episode": i, "x": float(c.pose[0]), "y": float(c.pose[1]),
+                        "theta": float(c.pose[2])} for c in res.cycles]
         pose = res.cycles[-1].pose
     wall = time.perf_counter() - t0
     trained = [r for r in rows if r["phase"] == "train"]
@@ -140,6 +143,7 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "metrics.json"), metrics)
     write_csv(os.path.join(out, "episodes.csv"), rows)
+    write_csv(os.path.join(out, "viewpoints.csv"), viewpoints)
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
     return metrics
 

@@ -1,0 +1,69 @@
+"""How long one robot cycle takes, simulator included (the figure ``make bench`` compares
+with the baseline tree, docs/design/speed.md).
+
+A cycle is what ``episode.Robot`` books per viewpoint: render and segmentation noise (the
+simulator), A pre-processing (parse, classifier, reciprocal ranks), B the filter (update,
+pooling, predict), C planning and D planner retraining, on Table 1's robot (10,000 particles,
+the 9 actions, noise level 1) learning on ws801 with a width-256 GCN trained for one epoch on a
+small dataset built here. Only APIs that every egoloc tree since simulator 5 offers are used,
+so ``PYTHONPATH=TREE python egoloc/experiments/speed_cycle.py`` times any tree alike.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+PARTS = ("render", "noise", "A_preprocess", "B_filter", "C_plan", "D_retrain")
+
+
+def _planner_class():
+    try:
+        from egoloc.planners import NNQPlanner
+    except ImportError:                  # trees before egoloc/planners/
+        from egoloc.planner import NNQPlanner
+    return NNQPlanner
+
+
+def cycle_ms(workspace="ws801", n_train=3000, n_episodes=300, n_particles=10_000, seed=0):
+    """Per-part and whole-cycle medians (ms) over every cycle of ``n_episodes`` learning
+    episodes, after three untimed warm-up episodes; 'compile_s': the warm-up's seconds."""
+    from egoloc import dataset, workspace as workspaces
+    from egoloc.episode import TABLE1_ACTIONS, Robot
+    from egoloc.gcn import GCNConfig, train_gcn
+    from egoloc.jobs import Runner
+    from egoloc.places import GridPlaces
+    from egoloc.rrpf import RRPF
+    from egoloc.workspace import SegmentationNoise
+    ws = workspaces.load(workspace)
+    places = GridPlaces(ws)
+    ds = dataset.build(dataset.DatasetConfig(workspace, n_train=n_train, n_test=10, seed=seed),
+                       progress=False, runner=Runner(1))
+    clf = train_gcn(ds.train.maps, ds.train.y, GCNConfig(places.n_classes, hidden=256,
+                                                         epochs=1, seed=seed), progress=False)
+    planner = _planner_class()(len(TABLE1_ACTIONS), places.n_classes, seed=seed)
+    robot = Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
+                  SegmentationNoise(1.0), TABLE1_ACTIONS)
+    starts = ws.sample_free_poses(n_episodes + 3, np.random.default_rng([seed, 5]))
+    t0 = time.perf_counter()
+    for i in range(3):
+        robot.episode(starts[n_episodes + i], "active", np.random.default_rng([seed, 6, i]),
+                      episode_index=i, learn=True)
+    compile_s = time.perf_counter() - t0
+    rows = []
+    for i in range(n_episodes):
+        res = robot.episode(starts[i], "active", np.random.default_rng([seed, 7, i]),
+                            episode_index=100 + i, learn=True)
+        rows += [[c.times.get(p, 0.0) * 1e3 for p in PARTS] for c in res.cycles]
+    arr = np.array(rows)
+    out = {p + "_ms": float(np.median(arr[:, j])) for j, p in enumerate(PARTS)}
+    out.update(cycle_ms=float(np.median(arr.sum(axis=1))),
+               robot_ms=float(np.median(arr[:, 2:].sum(axis=1))),
+               n_cycles=len(rows), compile_s=compile_s)
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(cycle_ms(*sys.argv[1:2])))
