@@ -9,8 +9,18 @@ The reward is +1 or -1 at the last viewpoint (top-1 right or wrong), 0 before; t
 then terminates (never truncates). ``info`` holds the true class, the top-1, the filter's pose
 estimate and its position (m) and heading (deg) errors.
 
-Registered as ``egoloc/ActiveLocalization-v0`` (keywords: workspace, classifier, runs_root,
-n_particles, n_cycles) when this module is imported.
+Registered as ``egoloc/ActiveLocalization-v0`` by ``import egoloc`` (``gymnasium.make`` keywords:
+workspace, classifier, runs_root, n_particles, n_cycles, obs_dtype, render_mode).
+``obs_dtype=np.float32`` gives float32 observations (what most RL libraries expect);
+``render_mode="rgb_array"``: ``render()`` returns the picture of the current viewpoint, its
+perceived view and parsed graph beside the map with the particles (egoloc.viz).
+
+Vectorised, e.g. four copies in one process for stable-baselines3:
+
+    from stable_baselines3.common.env_util import make_vec_env
+    import egoloc
+    venv = make_vec_env(egoloc.ENV_ID, n_envs=4, seed=0,
+                        env_kwargs={"workspace": "ws806", "obs_dtype": np.float32})
 """
 from __future__ import annotations
 
@@ -20,9 +30,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from egoloc import ENV_ID
 from egoloc.episode import TABLE1_ACTIONS
-
-ENV_ID = "egoloc/ActiveLocalization-v0"
 
 
 class ActiveLocalizationEnv(gymnasium.Env):
@@ -35,10 +44,16 @@ class ActiveLocalizationEnv(gymnasium.Env):
     through the env replays the direct path exactly); by default both come from the env's
     seeded ``np_random``."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, workspace="ws806", classifier="gcn", runs_root="runs/train",
-                 n_particles=10_000, n_cycles=4, actions=TABLE1_ACTIONS, robot=None, seed=0):
+                 n_particles=10_000, n_cycles=4, actions=TABLE1_ACTIONS, robot=None, seed=0,
+                 obs_dtype=np.float64, render_mode=None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if np.dtype(obs_dtype) not in (np.float32, np.float64):
+            raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
+        self.render_mode, self.obs_dtype = render_mode, np.dtype(obs_dtype)
         if robot is None:
             from egoloc.experiments.common import make_robot
             robot = make_robot(workspace, classifier, actions, n_particles, n_cycles, seed,
@@ -47,12 +62,14 @@ class ActiveLocalizationEnv(gymnasium.Env):
             raise ValueError(f"an env episode needs at least 2 viewpoints, got {robot.n_cycles}")
         self.robot = robot
         k = robot.places.n_classes
-        self.observation_space = spaces.Box(0.0, float(robot.n_cycles), (k,), np.float64)
+        self.observation_space = spaces.Box(0.0, float(robot.n_cycles), (k,), self.obs_dtype)
         self.action_space = spaces.Discrete(len(robot.actions))
         self._pose, self._rng, self._t = None, None, 0
+        self._last = None                        # (pose, view, emap, top1) for render
 
     def _observe(self):
-        _, _, state, top1 = self.robot.sense(self._pose, self._rng)
+        view, emap, state, top1 = self.robot.sense(self._pose, self._rng)
+        self._last = (self._pose.copy(), view, emap, top1)
         truth = int(self.robot.places.classify(self._pose)[0])
         x, y, theta = self.robot.pf.pose_estimate()
         dtheta = (theta - self._pose[2] + math.pi) % (2 * math.pi) - math.pi
@@ -60,7 +77,18 @@ class ActiveLocalizationEnv(gymnasium.Env):
                 "pose_estimate": (x, y, theta),
                 "position_error_m": math.hypot(x - self._pose[0], y - self._pose[1]),
                 "heading_error_deg": abs(math.degrees(dtheta))}
-        return state, info
+        return state.astype(self.obs_dtype, copy=False), info
+
+    def render(self):
+        """(H, W, 3) uint8: the last viewpoint's perceived view with its graph beside the map
+        with the particles, the robot (red) and the top-1 place class (blue); None without
+        ``render_mode="rgb_array"`` or before ``reset``."""
+        if self.render_mode != "rgb_array" or self._last is None:
+            return None
+        from egoloc import viz
+        pose, view, emap, top1 = self._last
+        return viz.viewpoint_image(self.robot.ws, self.robot.places, pose, view, emap,
+                                   self.robot.pf.poses(), top1)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -89,6 +117,3 @@ class ActiveLocalizationEnv(gymnasium.Env):
             self._pose = None
         return obs, reward, terminated, False, info
 
-
-if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="egoloc.env:ActiveLocalizationEnv")

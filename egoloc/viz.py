@@ -147,6 +147,42 @@ def draw_graph(ax, emap):
     ax.scatter(cu, cv, s=40, c=LABEL_COLORS[emap.node_labels] / 255, edgecolors="k", zorder=3)
 
 
+def _draw_viewpoint(ax_view, ax_map, ws, places, pose, view, emap, particles, top1, traj):
+    """One viewpoint: its perceived view with the parsed graph (``ax_view``), and the map with
+    the trajectory ``traj`` (n, 2) so far, the particles and the top-1 place class."""
+    ax_view.imshow(colorize(view), interpolation="nearest")
+    draw_graph(ax_view, emap)
+    ax_view.set_axis_off()
+    draw_map(ax_map, ws, rooms=False)
+    p = particles[:: max(1, len(particles) // 3000)]
+    ax_map.scatter(p[:, 0], p[:, 1], s=0.5, c="tab:purple", alpha=0.4)
+    ax_map.plot(traj[:, 0], traj[:, 1], "-o", color="red", ms=3, lw=1.2)
+    ax_map.quiver(pose[0], pose[1], np.cos(pose[2]), np.sin(pose[2]), color="red", scale=12,
+                  width=0.01)
+    if top1 >= 0:
+        g = places.class_centres()[top1]
+        cm = places.cell_m
+        ax_map.add_patch(Rectangle((g[0] - cm / 2, g[1] - cm / 2), cm, cm, fill=False,
+                                   ec="blue", lw=1.5))
+        ax_map.quiver(g[0], g[1], np.cos(g[2]), np.sin(g[2]), color="blue", scale=12,
+                      width=0.01)
+    ax_map.set_xlabel("")
+    ax_map.set_ylabel("")
+    ax_map.tick_params(labelsize=6)
+
+
+def viewpoint_image(ws, places, pose, view, emap, particles, top1):
+    """(H, W, 3) uint8 picture of one viewpoint (``_draw_viewpoint``), for an env's render."""
+    fig, (ax_view, ax_map) = plt.subplots(1, 2, figsize=(7, 3.4))
+    _draw_viewpoint(ax_view, ax_map, ws, places, pose, view, emap, particles, top1,
+                    np.asarray(pose)[None, :2])
+    ax_view.set_title(f"top-1 {top1}", fontsize=8)
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return image
+
+
 def episode_figure(ws, places, result, actions, path, title=""):
     """The paper's Fig. 6: each viewpoint's perceived view with its parsed graph (top) and
     the map with the trajectory so far and the particle cloud after that cycle (bottom)."""
@@ -155,34 +191,15 @@ def episode_figure(ws, places, result, actions, path, title=""):
     x0, y0, x1, y1 = ws.extent
     aspect = (y1 - y0) / (x1 - x0)
     fig, axes = plt.subplots(2, n, figsize=(3.4 * n, 3.4 + 3.4 * aspect), squeeze=False)
-    centres = places.class_centres()
     traj = np.array([c.pose for c in cycles])
     for t, c in enumerate(cycles):
-        ax = axes[0, t]
-        ax.imshow(colorize(c.view), interpolation="nearest")
-        draw_graph(ax, c.emap)
-        ax.set_axis_off()
+        _draw_viewpoint(axes[0, t], axes[1, t], ws, places, c.pose, c.view, c.emap,
+                        c.particles, c.top1, traj[:t + 1])
         ok = "correct" if c.top1 == c.true_class else "wrong"
         act = (f"next: rotate {actions[c.action][0]:g} deg, forward {actions[c.action][1]:g} m"
                if c.action >= 0 else "last viewpoint")
-        ax.set_title(f"t={t + 1}: top-1 {c.top1} ({ok}), true {c.true_class}\n{act}", fontsize=7)
-        ax = axes[1, t]
-        draw_map(ax, ws, rooms=False)
-        p = c.particles[:: max(1, len(c.particles) // 3000)]
-        ax.scatter(p[:, 0], p[:, 1], s=0.5, c="tab:purple", alpha=0.4)
-        ax.plot(traj[:t + 1, 0], traj[:t + 1, 1], "-o", color="red", ms=3, lw=1.2)
-        ax.quiver(c.pose[0], c.pose[1], np.cos(c.pose[2]), np.sin(c.pose[2]), color="red",
-                  scale=12, width=0.01)
-        if c.top1 >= 0:
-            g = centres[c.top1]
-            cm = places.cell_m
-            ax.add_patch(Rectangle((g[0] - cm / 2, g[1] - cm / 2), cm, cm, fill=False,
-                                   ec="blue", lw=1.5))
-            ax.quiver(g[0], g[1], np.cos(g[2]), np.sin(g[2]), color="blue", scale=12,
-                      width=0.01)
-        ax.set_xlabel("")
-        ax.set_ylabel("")
-        ax.tick_params(labelsize=6)
+        axes[0, t].set_title(f"t={t + 1}: top-1 {c.top1} ({ok}), true {c.true_class}\n{act}",
+                             fontsize=7)
     fig.suptitle(title + "   (red: robot, purple: particles, blue: top-1 place class)",
                  fontsize=9)
     label_legend(fig, [i for i in range(len(LABELS)) if i != LABEL_ID["floor"]],

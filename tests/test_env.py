@@ -29,6 +29,29 @@ def test_passes_the_gymnasium_checker(robot):
     assert np.isfinite(env.observation_space.high).all() and env.action_space.n == 9
 
 
+def test_passes_stable_baselines3s_checker_in_float32_and_renders(robot):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    env = egoloc_env.ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32,
+                                           render_mode="rgb_array")
+    sb3_check_env(env, warn=True)
+    obs, _ = env.reset(seed=3)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+    assert image.std() > 10                    # a picture, not a blank canvas
+    with pytest.raises(ValueError, match="render_mode"):
+        egoloc_env.ActiveLocalizationEnv(robot=robot, render_mode="human")
+
+
+def test_import_egoloc_registers_the_env():
+    import subprocess
+    import sys
+    code = "import gymnasium, egoloc; print(egoloc.ENV_ID in gymnasium.registry)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "True"
+
+
 def test_registered_and_seeded(robot):
     assert egoloc_env.ENV_ID in gymnasium.registry
     env = egoloc_env.ActiveLocalizationEnv(robot=robot)
