@@ -66,4 +66,6 @@ def cycle_ms(workspace="ws801", n_train=3000, n_episodes=300, n_particles=10_000
 
 
 if __name__ == "__main__":
-    print(json.dumps(cycle_ms(*sys.argv[1:2])))
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1):            # as a job runs: one BLAS thread (egoloc.jobs)
+        print(json.dumps(cycle_ms(*sys.argv[1:2])))
