@@ -4,7 +4,7 @@ PIP     := .venv/bin/pip
 export NUMBA_CACHE_DIR := $(CURDIR)/.numba_cache
 export MPLBACKEND := Agg
 
-.PHONY: venv test test-all demo reproduce bench speedup clean
+.PHONY: venv test test-all demo reproduce bench speedup docs clean
 
 # make reproduce QUICK=1: the smoke version (small datasets and episode counts);
 # FORCE=1 replaces results that were made with other settings
@@ -41,6 +41,10 @@ bench: venv
 # wall time of reproduce from nothing: --jobs 1, every core, a 2-worker Dask LocalCluster
 speedup: venv
 	$(PY) -m egoloc speedup $(if $(filter 1 yes true,$(QUICK)),--quick)
+
+# the README-ready tables and pictures under runs/ -> docs/ (what the README quotes)
+docs: venv
+	$(PY) -m egoloc docs
 
 clean:
 	find . -name __pycache__ -type d -prune -not -path './.venv/*' -exec rm -rf {} +

@@ -212,6 +212,11 @@ def cmd_speedup(args):
                         args.workspaces.split(",") if args.workspaces else None)
 
 
+def cmd_docs(args):
+    from egoloc.experiments import publish
+    return publish.main(args.runs, args.docs)
+
+
 def cmd_bench(args):
     from egoloc.experiments import bench
     return bench.main(args.out)
@@ -354,6 +359,11 @@ def build_parser():
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.add_argument("--out", default="runs/bench", help="folder for the benchmark")
     b.set_defaults(func=cmd_bench)
+
+    dc = sub.add_parser("docs", help="copy the README-ready results under runs/ into docs/")
+    dc.add_argument("--runs", default="runs", help="results folder")
+    dc.add_argument("--docs", default="docs", help="the committed docs folder")
+    dc.set_defaults(func=cmd_docs)
 
     d = sub.add_parser("demo", help="maps and views of the five presets")
     d.add_argument("-o", "--output", default="runs/demo")

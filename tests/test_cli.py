@@ -36,3 +36,17 @@ def test_render_writes_a_picture(tmp_path):
 def test_study_without_table1_planners_says_what_to_run(capsys, tmp_path):
     assert main(["study", "ws806", "--table1", str(tmp_path)]) == 2
     assert "make reproduce" in capsys.readouterr().err
+
+
+def test_docs_copies_the_readme_ready_results_into_docs(tmp_path):
+    from egoloc.experiments import publish
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    for rel, text in (("table1/table1.md", "t1"), ("policy_study/ws806/study.md", "s806"),
+                      ("policy_study/ws801/study.md", "s801"), ("table1/other.md", "x")):
+        (runs / rel).parent.mkdir(parents=True, exist_ok=True)
+        (runs / rel).write_text(text)
+    copied = publish.publish(str(runs), str(docs))
+    assert sorted(p.name for p in docs.iterdir()) == [
+        "policy_study_ws801.md", "policy_study_ws806.md", "table1.md"]
+    assert (docs / "policy_study_ws806.md").read_text() == "s806" and len(copied) == 3
+    assert "nothing to publish" in publish.main(str(tmp_path / "empty"), str(docs))

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from egoloc.experiments import train
 from egoloc.experiments.common import claim_output, make_robot, pose_error_stats, stream
-from egoloc.fileio import write_csv, write_json
+from egoloc.fileio import write_csv, write_json, write_text
 from egoloc.workspace.motion import angle_gap
 
 PACE_EPISODES = 50    # the walk says how long it will take after this many episodes
@@ -145,7 +145,31 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     write_csv(os.path.join(out, "episodes.csv"), rows)
     write_csv(os.path.join(out, "viewpoints.csv"), viewpoints)
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
+    write_text(os.path.join(out, "longterm.md"), markdown(metrics, cfg))
     return metrics
+
+
+def markdown(m, cfg):
+    """The walk's figures beside the paper's, README-ready."""
+    f = lambda v: "n/a" if v is None else f"{v:.1f}"
+    rows = [("evaluation top-1 %", f(m["top1"]), PAPER["top1"]),
+            ("  from experienced starts", f"{f(m['top1_visited'])} ({m['n_eval_visited']})",
+             PAPER["top1_visited"]),
+            ("  from other starts", f"{f(m['top1_not_visited'])} ({m['n_eval_not_visited']})",
+             PAPER["top1_not_visited"]),
+            ("training top-1 %, last 1,000 episodes", f(m["train_top1_last_1000"]), ""),
+            ("distance walked in training (m)", f"{m['distance_m']:.1f}", PAPER["distance_m"]),
+            ("place classes visited", f"{m['classes_visited']} of {m['n_classes']}", ""),
+            ("collisions / stuck per episode",
+             f"{m['collisions_per_episode']:.2f} / {m['stuck_per_episode']:.2f}", ""),
+            ("median position / heading error", f"{m['pose_error']['position_median_m']:.2f} m"
+             f" / {m['pose_error']['heading_median_deg']:.0f} deg", "")]
+    return (f"# Long-term walk on {cfg.workspace}: {cfg.n_train_episodes} training and "
+            f"{cfg.n_eval_episodes} evaluation episodes (wall {m['wall_seconds'] / 60:.1f} min)"
+            "\n\nExperienced start: a training viewpoint within "
+            f"{cfg.near_m:g} m and {cfg.near_deg:g} deg (episodes in parentheses).\n\n"
+            "| | ours | paper |\n|---|---|---|\n"
+            + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n")
 
 
 def main(cfg, runs_root="runs/train", out=None, force=False):

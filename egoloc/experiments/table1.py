@@ -409,7 +409,41 @@ def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, r
             f"{WITHIN_DEG:g} deg. The 90th percentiles are in metrics.json.\n\n"
             + pose_markdown(metrics, config) + "\n")
     write_text(os.path.join(out, "table1.md"), text)
+    if extra.get("classifiers"):
+        write_text(os.path.join(out, "single_view.md"), single_view_markdown(extra, config))
     return metrics
+
+
+def single_view_markdown(extra, config):
+    """The classifiers of a run on their single test views (``egoloc train``'s metrics):
+    top-1 / top-5 per workspace and classifier, the histogram's top-1 as a share of the
+    GCN's, and the best fixed action chosen on validation episodes."""
+    by = {(m["workspace"], m["classifier"]): m for m in extra["classifiers"]}
+    lines = ["| workspace | classes | training views | " + " | ".join(
+        f"{c} top-1 / top-5 %" for c in config.classifiers)
+        + (" | histogram / GCN top-1 |" if set(config.classifiers) >= {"gcn", "histogram"}
+           else " |"),
+        "|---|---|---|" + "---|" * len(config.classifiers)
+        + ("---|" if set(config.classifiers) >= {"gcn", "histogram"} else "")]
+    for ws in config.workspaces:
+        ms = [by.get((ws, c)) for c in config.classifiers]
+        first = next(m for m in ms if m)
+        cells = [f"{100 * m['top1']:.1f} / {100 * m['top5']:.1f}" if m else "-" for m in ms]
+        ratio = ""
+        if set(config.classifiers) >= {"gcn", "histogram"}:
+            g, h = by.get((ws, "gcn")), by.get((ws, "histogram"))
+            ratio = f" {h['top1'] / g['top1']:.2f} |" if g and h and g["top1"] else " - |"
+        lines.append(f"| {ws} | {first['n_classes']} | {first['n_train']:,} | "
+                     + " | ".join(cells) + " |" + ratio)
+    fixed = extra.get("best_fixed") or []
+    if fixed:
+        lines += ["", "Best fixed action (index into the Table 1 action set), chosen on "
+                  "validation episodes:", "",
+                  "| workspace | classifier | action | validation top-1 % of each action |",
+                  "|---|---|---|---|"]
+        lines += [f"| {f['workspace']} | {f['classifier']} | {f['action']} | "
+                  + " ".join(f"{v:.1f}" for v in f["val_top1"]) + " |" for f in fixed]
+    return "\n".join(lines) + "\n"
 
 
 SECONDS = ("train_seconds", "test_seconds")
