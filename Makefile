@@ -23,11 +23,14 @@ venv: .venv/.installed
 	touch $@
 
 # pytest exit code 5 means "no tests collected": not a failure for an empty selection.
+# -n: one pytest worker per core (pytest-xdist); the Numba cache is shared between them.
+TEST_WORKERS ?= auto
 test: venv
-	$(PY) -m pytest -q tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
+	$(PY) -m pytest -q -n $(TEST_WORKERS) tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
+# every test, the slow ones too
 test-all: venv
-	$(PY) -m pytest -q -m "" tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "" tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
 demo: venv
 	$(PY) -m egoloc demo -o runs/demo

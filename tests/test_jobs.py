@@ -128,7 +128,15 @@ def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, 
     assert one["episodes.csv"].count(b"\n") == 1 + 2 * len(table1.MODES) * 24
 
 
-def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
+def _damage(path):
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF                  # one flipped byte inside the archive
+    path.write_bytes(bytes(data))
+
+
+def test_a_rerun_reuses_what_it_made_and_announces_what_is_damaged(tmp_path, capfd):
+    from egoloc.experiments.common import planner_path
+    from egoloc.fileio import ArtifactError
     first = _table1(tmp_path, Runner(1))
     out = tmp_path / "table1"
     again = _table1(tmp_path, Runner(1))
@@ -141,6 +149,26 @@ def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     assert 0 < phases["test episodes"]["wall_seconds"] < saved["wall_seconds"]
     assert "| test episodes |" in (out / "timing.md").read_text()
     assert again == first                      # the same results from the reused files
+    # a damaged classifier or planner: an error with rebuild=False, else one line and rebuilt
+    model = tmp_path / "train" / "ws806-gcn" / "model.npz"
+    planner = out / "planners" / "ws806-histogram.npz"
+    assert os.path.basename(planner_path(str(out), "ws806", "histogram")) == planner.name
+    _damage(model)
+    _damage(planner)
+    capfd.readouterr()
+    with pytest.raises(ArtifactError, match="ws806-gcn.*--no-rebuild"):
+        table1.run(TINY, out=str(out), data_root=str(tmp_path / "data"),
+                   runs_root=str(tmp_path / "train"), runner=Runner(1), rebuild=False)
+    damaged = model.read_bytes()
+    rebuilt_run = _table1(tmp_path, Runner(1))
+    said = [line for line in capfd.readouterr().err.splitlines() if "egoloc: " in line]
+    assert any("ws806-gcn" in line and "rebuilding the classifier" in line for line in said)
+    assert any("ws806-histogram" in line and "rebuilding the planner" in line for line in said)
+    assert model.read_bytes() != damaged and rebuilt_run == first   # the same results
+    timing = json.loads((out / "timing.json").read_text())["jobs"]
+    rebuilt = {(j["workspace"], j["classifier"]) for j in timing["classifiers"] + timing["planners"]
+               if not j.get("reused")}
+    assert ("ws806", "gcn") in rebuilt and ("ws806", "histogram") in rebuilt
     # a classifier is reused only when its own file says it was made with these settings
     # from this dataset, and its run completed
     tcfg = table1._train_config(TINY, "ws806", "gcn")
@@ -156,40 +184,7 @@ def test_a_rerun_reuses_the_planners_and_classifiers_it_made(tmp_path):
     assert train.finished(tcfg, root, ds.checksum) is None
 
 
-def _damage(path):
-    data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF                  # one flipped byte inside the archive
-    path.write_bytes(bytes(data))
-
-
-def test_a_damaged_classifier_or_planner_is_announced_or_refused(tmp_path, capfd):
-    from egoloc.experiments.common import planner_path
-    from egoloc.fileio import ArtifactError
-    first = _table1(tmp_path, Runner(1))
-    out = tmp_path / "table1"
-    model = tmp_path / "train" / "ws806-gcn" / "model.npz"
-    planner = tmp_path / "table1" / "planners" / "ws806-histogram.npz"
-    assert os.path.basename(planner_path(str(out), "ws806", "histogram")) == planner.name
-    assert model.exists() and planner.exists()
-    _damage(model)
-    _damage(planner)
-    capfd.readouterr()
-    with pytest.raises(ArtifactError, match="ws806-gcn.*--no-rebuild"):
-        table1.run(TINY, out=str(out), data_root=str(tmp_path / "data"),
-                   runs_root=str(tmp_path / "train"), runner=Runner(1), rebuild=False)
-    damaged = model.read_bytes()
-    again = _table1(tmp_path, Runner(1))
-    said = [line for line in capfd.readouterr().err.splitlines() if "egoloc: " in line]
-    assert any("ws806-gcn" in line and "rebuilding the classifier" in line for line in said)
-    assert any("ws806-histogram" in line and "rebuilding the planner" in line for line in said)
-    assert model.read_bytes() != damaged and again == first   # rebuilt: the same results
-    timing = json.loads((out / "timing.json").read_text())["jobs"]
-    rebuilt = {(j["workspace"], j["classifier"]) for j in timing["classifiers"] + timing["planners"]
-               if not j.get("reused")}
-    assert ("ws806", "gcn") in rebuilt and ("ws806", "histogram") in rebuilt
-
-
-def test_the_speedup_table_divides_by_the_serial_time():
+def test_the_speedup_formatter_divides_each_backends_wall_time_by_jobs_1s():
     from egoloc.experiments import speedup
     text = speedup.markdown({"quick": True, "cores": 2, "warm_up_seconds": 60.0,
                              "identical": True, "wall_seconds": {
