@@ -3,8 +3,18 @@
 A map's descriptor counts every 2-hop walk node -> child -> grandchild by its label triple
 (D^3 = 1000 bins, the grandchild may be the node itself), L2-normalised. A view scores each
 class by its best cosine similarity to that class's training views.
+
+The scores are exact, found by branch and bound over each class's distinct training
+descriptors u: with P the leading principal directions of the training set, q . u =
+P'q . P'u + q_perp . u_perp <= P'q . P'u + |q_perp| |u_perp|. The bound over the first NEAR
+directions is computed for every descriptor (one pass over a (NEAR, pairs) array); a
+descriptor whose bound reaches its class's best so far gets the bound over N_COMPONENTS
+directions, and only one whose second bound still does is read in full
+(docs/design/speed-histogram.md).
 """
 import numpy as np
+import scipy.sparse
+from numba import njit
 
 from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_LABELS, EgoMap
@@ -13,21 +23,177 @@ FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
 KIND = "classifier/histogram"
 N_BINS = N_LABELS ** 3
 NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
+NEAR = 32           # principal directions of the first bound
+N_COMPONENTS = 96   # principal directions of the second bound
+MARGIN = 1e-4       # slack of the bounds for their float32 rounding (at most ~1e-5)
+BASIS_SAMPLE = 8192 # descriptors, evenly spaced, whose Gram matrix gives P
+
+
+@njit(cache=True)
+def _walk_counts(src, dst, lab, n):
+    """(1000,) float32 counts of the 2-hop walks v -> c -> g, bin l(v)*100 + l(c)*10 + l(g)."""
+    into = np.zeros((n, N_LABELS), np.int64)   # into[c, a]: edges a-labelled node -> c
+    out = np.zeros((n, N_LABELS), np.int64)    # out[c, d]: edges c -> d-labelled node
+    for e in range(len(src)):
+        into[dst[e], lab[src[e]]] += 1
+        out[src[e], lab[dst[e]]] += 1
+    h = np.zeros(N_BINS, np.float32)
+    for c in range(n):
+        for a in range(N_LABELS):
+            if into[c, a]:
+                first = (a * N_LABELS + lab[c]) * N_LABELS
+                for d in range(N_LABELS):
+                    h[first + d] += into[c, a] * out[c, d]
+    return h
 
 
 def descriptor(emap: EgoMap) -> np.ndarray:
     """(1000,) float32 L2-normalised counts of 2-hop walks, bin = l(v)*100 + l(c)*10 + l(g)."""
     src, dst = emap.edge_index
-    lab = emap.node_labels
-    n = emap.n_nodes
-    # into[c, a]: edges a-labelled node -> c; out[c, d]: edges c -> d-labelled node
-    into = np.bincount(dst * N_LABELS + lab[src], minlength=n * N_LABELS).reshape(n, N_LABELS)
-    out = np.bincount(src * N_LABELS + lab[dst], minlength=n * N_LABELS).reshape(n, N_LABELS)
-    child = np.zeros((n, N_LABELS))
-    child[np.arange(n), lab] = 1.0
-    h = np.einsum("ca,cb,cd->abd", into, child, out).reshape(N_BINS).astype(np.float32)
+    h = _walk_counts(src, dst, emap.node_labels, emap.n_nodes)
     norm = np.linalg.norm(h)
     return h / norm if norm > 0 else h
+
+
+def _descriptors(maps) -> np.ndarray:
+    """(n, 1000) float32 descriptors of maps."""
+    return np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
+
+
+def _pairs(desc, y, n_classes):
+    """The distinct (class, descriptor) pairs of a training set, in class order: class_ptr
+    (K + 1,) (class c's pairs: class_ptr[c]:class_ptr[c + 1]) and their descriptors as CSR
+    rows (ptr, bins uint16, vals float32)."""
+    rows = np.ascontiguousarray(desc).view(np.dtype((np.void, 4 * N_BINS))).ravel()
+    _, first, which = np.unique(rows, return_index=True, return_inverse=True)
+    n_distinct = max(len(first), 1)
+    pairs = np.unique(y * n_distinct + which.ravel())
+    source = first[pairs % n_distinct]          # a training view of each pair
+    class_ptr = np.searchsorted(pairs // n_distinct, np.arange(n_classes + 1))
+    row_of, bin_of = np.nonzero(desc)
+    row_ptr = np.searchsorted(row_of, np.arange(len(desc) + 1))
+    length = np.diff(row_ptr)[source]
+    ptr = np.concatenate([[0], np.cumsum(length)])
+    take = np.repeat(row_ptr[source] - ptr[:-1], length) + np.arange(ptr[-1])
+    return (class_ptr.astype(np.int64), ptr.astype(np.int64), bin_of[take].astype(np.uint16),
+            desc[row_of[take], bin_of[take]])
+
+
+def _basis(u) -> np.ndarray:
+    """(1000, N_COMPONENTS) float64 orthonormal columns: the leading eigenvectors of the Gram
+    matrix of at most BASIS_SAMPLE rows of the sparse descriptors u. Any orthonormal basis
+    keeps the scores exact; one that fits the descriptors makes the bounds tight."""
+    pick = np.linspace(0, u.shape[0] - 1, min(u.shape[0], BASIS_SAMPLE)).round()
+    sample = u[pick.astype(np.int64)].astype(np.float64)
+    _, vectors = np.linalg.eigh((sample.T @ sample).toarray())
+    return np.ascontiguousarray(vectors[:, ::-1][:, :N_COMPONENTS])
+
+
+@njit(cache=True)
+def _dot(q, ptr, bins, vals, j):
+    """q . u_j of a dense float64 query and the descriptor of pair j (CSR ptr, bins, vals)."""
+    s = 0.0
+    for p in range(ptr[j], ptr[j + 1]):
+        s += q[bins[p]] * vals[p]
+    return s
+
+
+@njit(cache=True)
+def _touch(rows, ptr, bins, vals):
+    """Read the descriptors of pairs ``rows`` a cache line at a time, the loads independent
+    of each other, so that their memory latencies overlap before _dot reads them in full;
+    returns a sum so that the reads are kept."""
+    s = 0.0
+    for j in rows:
+        for p in range(ptr[j], ptr[j + 1], 16):
+            s += vals[p] + bins[p]
+    return s
+
+
+@njit(cache=True, fastmath=True)
+def _project(q, basis, n_near, proj):
+    """proj = P'q (float64) of a dense query; returns (|q|^2, |q_perp| off the first n_near
+    directions, |q_perp| off all)."""
+    proj[:] = 0.0
+    for b in range(N_BINS):
+        if q[b] != 0.0:
+            proj += q[b] * basis[b]
+    norm2 = np.sum(q * q)
+    return (norm2, np.sqrt(max(norm2 - np.sum(proj[:n_near] ** 2), 0.0)),
+            np.sqrt(max(norm2 - np.sum(proj ** 2), 0.0)))
+
+
+@njit(cache=True, fastmath=True)
+def _best_per_class(desc, basis, near, far, res_near, res_all, class_ptr, ptr, bins, vals,
+                    out):
+    """out[i, c]: the best desc[i] . u over class c's distinct descriptors u (NO_VIEWS if
+    none; 0 for every class if desc[i] is empty). The pairs j (``_pairs``) are the columns of
+    near (NEAR, pairs) and the rows of far, res_near, res_all and the CSR (ptr, bins, vals):
+    near and far hold P'u over the first NEAR and the further directions of basis P, res_near
+    and res_all the norms of u off the first NEAR and off all of them. A class starts from
+    its pair of largest near-direction product. Returns the sum of _touch."""
+    n_near, n_pairs = near.shape
+    n_classes = len(class_ptr) - 1
+    q, proj = np.zeros(N_BINS), np.empty(basis.shape[1])
+    approx = np.empty(n_pairs, np.float32)   # P'q . P'u over the NEAR directions
+    upper = np.empty(n_pairs, np.float32)    # the first bound
+    top = np.empty(n_classes, np.int64)      # the starting pair of each class with pairs
+    best = np.empty(n_classes)
+    alive = np.empty(n_pairs + 1, np.int64)  # pairs whose first bound reaches their best
+    need = np.empty(n_pairs + 1, np.int64)   # those whose second bound does too
+    need_bound = np.empty(n_pairs + 1)
+    kept = 0.0
+    for i in range(len(desc)):
+        q[:] = desc[i]
+        norm2, q_res_near, q_res_all = _project(q, basis, n_near, proj)
+        if norm2 == 0.0:
+            out[i] = 0.0   # an empty view ranks every class equally
+            continue
+        q_near, q_far = proj[:n_near].astype(np.float32), proj[n_near:].astype(np.float32)
+        approx[:] = 0.0
+        for k in range(n_near):
+            for j in range(n_pairs):
+                approx[j] += q_near[k] * near[k, j]
+        upper[:] = approx + np.float32(q_res_near) * res_near
+        n_top = 0
+        for c in range(n_classes):
+            if class_ptr[c] < class_ptr[c + 1]:
+                top[n_top] = class_ptr[c] + np.argmax(approx[class_ptr[c]:class_ptr[c + 1]])
+                n_top += 1
+        kept += _touch(top[:n_top], ptr, bins, vals)
+        n_top = 0
+        for c in range(n_classes):
+            best[c] = NO_VIEWS
+            if class_ptr[c] < class_ptr[c + 1]:
+                best[c] = _dot(q, ptr, bins, vals, top[n_top])
+                n_top += 1
+        n_alive = n_top = 0    # branch-free passes, so that their memory reads overlap
+        for c in range(n_classes):
+            if class_ptr[c] < class_ptr[c + 1]:
+                floor = best[c] - MARGIN
+                for j in range(class_ptr[c], class_ptr[c + 1]):
+                    alive[n_alive] = j
+                    n_alive += (upper[j] >= floor) & (j != top[n_top])
+                n_top += 1
+        n_need = c = 0
+        for t in range(n_alive):
+            j = alive[t]
+            while j >= class_ptr[c + 1]:
+                c += 1
+            bound = approx[j] + q_res_all * res_all[j]
+            for k in range(len(q_far)):
+                bound += q_far[k] * far[j, k]
+            need[n_need], need_bound[n_need] = j, bound
+            n_need += bound >= best[c] - MARGIN
+        kept += _touch(need[:n_need], ptr, bins, vals)
+        c = 0
+        for t in range(n_need):
+            while need[t] >= class_ptr[c + 1]:
+                c += 1
+            if need_bound[t] >= best[c] - MARGIN:
+                best[c] = max(best[c], _dot(q, ptr, bins, vals, need[t]))
+        out[i] = best
+    return kept
 
 
 class HistogramClassifier:
@@ -43,48 +209,42 @@ class HistogramClassifier:
             raise ValueError(f"{len(maps)} maps but {len(y)} labels")
         if len(y) and (y.min() < 0 or y.max() >= self.n_classes):
             raise ValueError(f"labels must be in 0..{self.n_classes - 1}")
-        desc = np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
-        return self._set(desc, y)
+        return self._set(_descriptors(maps), y)
 
     def _set(self, desc, y):
+        """Keep the training set and index it (``_best_per_class``): the (class, descriptor)
+        pairs, the basis P, the pairs' projections and their norms off P."""
         desc, y = np.asarray(desc, np.float32), np.asarray(y, np.int64)
         if desc.ndim != 2 or desc.shape[1] != N_BINS or y.shape != (len(desc),) or (
                 len(y) and (y.min() < 0 or y.max() >= self.n_classes)):
             raise ValueError(f"descriptors must be (n, {N_BINS}) with n labels in "
                              f"0..{self.n_classes - 1}")
         self.train_desc_, self.train_y_ = desc, y
-        order = np.argsort(self.train_y_, kind="stable")
-        self._sorted_t = np.ascontiguousarray(self.train_desc_[order].T)  # (1000, n) by class
-        self._classes, self._starts = np.unique(self.train_y_[order], return_index=True)
+        self._class_ptr, self._ptr, self._bins, self._vals = _pairs(desc, y, self.n_classes)
+        u = scipy.sparse.csr_matrix((self._vals, self._bins.astype(np.int32), self._ptr),
+                                    shape=(len(self._ptr) - 1, N_BINS))
+        self._basis = _basis(u)
+        proj = np.asarray(u @ self._basis)
+        norm2 = np.asarray(u.multiply(u).sum(axis=1), np.float64)
+        left = norm2 - np.cumsum(proj ** 2, axis=1)[:, [NEAR - 1, N_COMPONENTS - 1]]
+        self._res_near, self._res_all = np.sqrt(np.maximum(left, 0.0)).T.astype(np.float32)
+        self._near = np.ascontiguousarray(proj[:, :NEAR].T, np.float32)
+        self._far = np.ascontiguousarray(proj[:, NEAR:], np.float32)
         return self
 
     def scores(self, emap: EgoMap) -> np.ndarray:
-        """(K,) float64: per class, the best cosine similarity to its training views.
-        Single views are sparse (a few dozen bins), so only their non-zero bins are read."""
-        d = descriptor(emap)
-        nz = np.flatnonzero(d)
-        out = np.full(self.n_classes, NO_VIEWS)
-        if len(nz) == 0:
-            out[:] = 0.0
-        elif len(self._classes):
-            sim = d[nz] @ self._sorted_t[nz]
-            out[self._classes] = np.maximum.reduceat(sim, self._starts)
-        return out
+        """(K,) float64: per class, the best cosine similarity to its training views; an
+        empty view (no 2-hop walk) scores every class 0."""
+        return self._scores(descriptor(emap)[None])[0]
 
     def scores_batch(self, maps: list[EgoMap]) -> np.ndarray:
         """(n, K) float64 scores of many maps."""
-        desc = np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
-        return self._scores(desc)
+        return self._scores(_descriptors(maps))
 
-    def _scores(self, desc, chunk=1024):
-        out = np.full((len(desc), self.n_classes), NO_VIEWS)
-        if len(self._classes):
-            for i in range(0, len(desc), chunk):  # bounds the (chunk, n_train) similarities
-                q = desc[i:i + chunk]
-                bins = np.flatnonzero(q.any(axis=0))  # descriptors are sparse: few bins used
-                sim = q[:, bins] @ self._sorted_t[bins]
-                out[i:i + chunk, self._classes] = np.maximum.reduceat(sim, self._starts, axis=1)
-        out[~desc.any(axis=1)] = 0.0  # an empty view ranks every class equally
+    def _scores(self, desc):
+        out = np.empty((len(desc), self.n_classes))
+        _best_per_class(desc, self._basis, self._near, self._far, self._res_near,
+                        self._res_all, self._class_ptr, self._ptr, self._bins, self._vals, out)
         return out
 
     def save(self, path, provenance=None) -> str:

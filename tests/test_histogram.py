@@ -101,3 +101,63 @@ def test_sparse_single_view_path_equals_dense_batch():
     clf = HistogramClassifier(20).fit(maps[:200], rng.integers(0, 20, 200))
     single = np.stack([clf.scores(m) for m in maps[200:]])
     np.testing.assert_allclose(single, clf.scores_batch(maps[200:]), atol=1e-6)
+
+
+def dense_reference(clf, maps):
+    """(n, K) the plain definition: per class, the largest float64 cosine of the view with
+    the class's training descriptors; NO_VIEWS for a class without any; 0 for an empty view."""
+    q = np.stack([descriptor(m) for m in maps]).astype(np.float64)
+    sim = q @ clf.train_desc_.astype(np.float64).T
+    ref = np.full((len(maps), clf.n_classes), -1.0)
+    for c in np.unique(clf.train_y_):
+        ref[:, c] = sim[:, clf.train_y_ == c].max(axis=1)
+    ref[~q.any(axis=1)] = 0.0
+    return ref
+
+
+def assert_same_scores(got, ref, tol=1e-6):
+    """Equal at float32 tolerance, and every two classes whose reference scores differ by
+    more than the tolerance in the same order."""
+    np.testing.assert_allclose(got, ref, rtol=0, atol=tol)
+    apart = np.abs(ref[:, :, None] - ref[:, None, :]) > 2 * tol
+    assert np.array_equal((got[:, :, None] > got[:, None, :])[apart],
+                          (ref[:, :, None] > ref[:, None, :])[apart])
+
+
+@pytest.fixture(scope="module")
+def perceived_ws806(presets, perceived_histogram):
+    """A histogram classifier of ws806 fit on 3,000 perceived views (about 9 per class, so
+    that most descriptors are pruned), 300 other perceived views and their places."""
+    from egoloc.places import GridPlaces
+    from egoloc.workspace import SegmentationNoise
+    ws = presets["ws806"]
+    places, clf = perceived_histogram(ws, 3000)
+    poses = ws.sample_free_poses(300, np.random.default_rng(5))
+    views, ids = ws.render_many(poses, True)
+    noise, rng = SegmentationNoise(), np.random.default_rng(6)
+    return clf, [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places
+
+
+def test_scores_equal_dense_cosine_on_real_maps(perceived_ws806):
+    clf, queries, _ = perceived_ws806
+    ref = dense_reference(clf, queries)
+    assert_same_scores(clf.scores_batch(queries), ref)
+    assert_same_scores(np.stack([clf.scores(m) for m in queries]), ref)
+    coarse = HistogramClassifier(10)._set(clf.train_desc_, clf.train_y_ % 10)  # 300 a class
+    assert_same_scores(coarse.scores_batch(queries), dense_reference(coarse, queries))
+    own = clf._scores(clf.train_desc_[:300])[np.arange(300), clf.train_y_[:300]]
+    np.testing.assert_allclose(own[clf.train_desc_[:300].any(axis=1)], 1.0, atol=1e-6)
+
+
+def test_duplicate_descriptors_tie_exactly(perceived_ws806):
+    """A descriptor shared by two classes gives both the same score, bit for bit (the
+    reciprocal ranks treat exact ties apart), and repeated views change nothing."""
+    clf, queries, _ = perceived_ws806
+    desc, y = clf.train_desc_, clf.train_y_
+    twice = HistogramClassifier(clf.n_classes)._set(np.concatenate([desc, desc]),
+                                                    np.concatenate([y, y]))
+    np.testing.assert_array_equal(twice.scores_batch(queries), clf.scores_batch(queries))
+    alone = HistogramClassifier(2)._set(np.concatenate([desc[:50], desc[:50]]),
+                                        np.repeat([0, 1], 50))
+    s = alone.scores_batch(queries)
+    assert np.array_equal(s[:, 0], s[:, 1]) and s.max() > 0.5
