@@ -6,7 +6,8 @@ the map). The hot loops are module-level Numba kernels that take every random nu
 pre-drawn array, so a plain transcription fed the same numbers must agree with them (the
 NumPy peer in ``egoloc.experiments.lab_rrpf``); ``RRPF`` is the thin stateful class above
 them. ``reciprocal_ranks`` turns a classifier's scores into the filter's observation.
-Design choices and their measurements: docs/design/rrpf.md.
+Design choices and their measurements: docs/design/rrpf.md; how a cycle is made fast with the
+same numbers (the run table the drives use): docs/design/speed-filter.md.
 """
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from egoloc.workspace.motion import free_run, raster_cell
+from egoloc.workspace.motion import (free_bound, raster_cell, run_index, run_table, table_run,
+                                     walk_on)
 
 WEIGHTS = ("score", "square", "exp", "latest")   # resampling weight = f(particle score)
 
@@ -72,34 +74,78 @@ MAX_TURN_SD_DEG = 20.0   # keeps 5-sigma turn noise (1.75 rad) inside ``turn``'s
 
 @njit(cache=True, error_model="numpy")
 def predict_kernel(particles, cls, ca, sa, rot_sd, fwd, fwd_sd, z, collision, bumped, table,
-                   grid, cos_bounds, clearance):
+                   grid, cos_bounds, clearance, runs):
     """Motion model (Algorithm 1, steps 5-8) in place: particle i turns by the commanded
     rotation (cos/sin ``ca``, ``sa``) plus ``rot_sd * z[i]`` rad, then drives
-    max(0, ``fwd + fwd_sd * z[n + i]``) m along its new heading by ``motion.free_run``, the
-    robot's own drive, which stops before the first occupied raster cell; then its class is
-    refreshed (step 10). ``collision`` (index into COLLISIONS): 0 the stopped particle lives on
-    where it stopped; 1 it dies (class -1); 2 it lives, but when the robot's bump sensor
-    reported (``bumped`` 0 or 1; -1: no report) every particle whose own drive disagrees with
-    the report dies."""
+    max(0, ``fwd + fwd_sd * z[n + i]``) m along its new heading by ``motion.drive`` (equal to
+    ``motion.free_run``, the robot's own drive), which stops before the first occupied raster
+    cell; then its class is refreshed (step 10). ``collision`` (index into COLLISIONS): 0 the
+    stopped particle lives on where it stopped; 1 it dies (class -1); 2 it lives, but when the
+    robot's bump sensor reported (``bumped`` 0 or 1; -1: no report) every particle whose own
+    drive disagrees with the report dies.
+
+    Passes: the turn; the run table entries (``runs``) gathered in a loop of their own; the
+    drives the table answers; the walks; the classes: the place gathered from the table
+    where a particle moved (or had none), else kept (``kept_place``), plus the heading bin;
+    the deaths. Returns the number of walks."""
     x, y, c, s = particles[0], particles[1], particles[2], particles[3]
     x0, y0, inv_res, nx, ny = grid
     n = x.shape[0]
+    n_bins = 2 * (len(cos_bounds) + 1)
     for i in range(n):                    # the turn: branch-free, vectorises
         c[i], s[i] = turn(c[i], s[i], ca, sa, rot_sd * z[i])
-    hit = np.zeros(n, np.bool_)
-    if fwd > 0.0:                         # the drive: a walk per particle
+    moved = np.zeros(n, np.uint8)         # bit 0: moved, bit 1: its drive was cut short
+    n_walks = 0
+    if fwd > 0.0:
+        at = np.empty(n, np.int32)        # run table index; then the walks' particles
         for i in range(n):
-            f = max(0.0, fwd + fwd_sd * z[n + i])
-            done = free_run(x[i], y[i], c[i], s[i], f, clearance, nx, ny, x0, y0, inv_res) \
-                if f > 0.0 else 0.0
-            x[i] += done * c[i]
-            y[i] += done * s[i]
-            hit[i] = done < f
-    for i in range(n):                    # the class: a gather from the table
-        k = table[raster_cell(x[i], y[i], grid)]
-        dead = (collision == 1 and hit[i]) or (collision == 2 and bumped >= 0
-                                               and hit[i] != (bumped == 1))
-        cls[i] = k + heading_bin(c[i], s[i], cos_bounds) if k >= 0 and not dead else -1
+            at[i] = run_index(x[i], y[i], c[i], s[i], nx, ny, x0, y0, inv_res)
+        entry = np.empty(n, np.uint16)
+        for i in range(n):
+            entry[i] = runs[at[i]]
+        f, done = np.empty(n), np.empty(n)
+        for i in range(n):                # branch-free
+            f[i] = max(0.0, fwd + fwd_sd * z[n + i])
+            done[i] = table_run(x[i], y[i], c[i], s[i], f[i], entry[i], x0, y0, inv_res)
+        for i in range(n):
+            at[n_walks] = i
+            n_walks += done[i] < 0.0
+        for j in range(n_walks):
+            i = at[j]
+            done[i] = walk_on(x[i], y[i], c[i], s[i], f[i], free_bound(entry[i]), clearance,
+                              nx, ny, x0, y0, inv_res)
+        for i in range(n):
+            x[i] += done[i] * c[i]
+            y[i] += done[i] * s[i]
+            moved[i] = (done[i] > 0.0) + 2 * (done[i] < f[i])
+        for i in range(n):                # the class: the place gathered from the table
+            at[i] = raster_cell(x[i], y[i], grid)
+        for i in range(n):
+            k = cls[i]
+            k = table[at[i]] if (moved[i] & 1) | (k < 0) else kept_place(k, n_bins)
+            cls[i] = k + heading_bin(c[i], s[i], cos_bounds) if k >= 0 else -1
+    else:
+        for i in range(n):                # the class: the place kept, the new heading bin
+            k = cls[i]
+            cls[i] = kept_place(k, n_bins) + heading_bin(c[i], s[i], cos_bounds) if k >= 0 \
+                else -1
+        for i in range(n):                # (no place: the table's at the cell)
+            if cls[i] < 0:
+                k = table[raster_cell(x[i], y[i], grid)]
+                cls[i] = k + heading_bin(c[i], s[i], cos_bounds) if k >= 0 else -1
+    if collision == 1 or (collision == 2 and bumped >= 0):
+        for i in range(n):
+            hit = moved[i] >= 2
+            if (collision == 1 and hit) or (collision == 2 and hit != (bumped == 1)):
+                cls[i] = -1
+    return n_walks
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def kept_place(k, n_bins):
+    """k - k % n_bins for a class k >= 0 (< 2**31), by a float division that loops vectorise:
+    (k + 0.5) / n_bins lies at least 0.5 / n_bins from an integer, far beyond rounding."""
+    return n_bins * np.int32((k + 0.5) * (1.0 / n_bins))
 
 
 @njit(cache=True, error_model="numpy")
@@ -120,28 +166,31 @@ def particle_weight(score, rr_k, alive, weight, tau, top):
 
 
 @njit(cache=True, error_model="numpy")
-def total_weight(score, cls, rr, weight, tau, top):
-    """(sum of the particle weights, index of the last particle of positive weight)."""
+def cumulative_weights(score, cls, rr, weight, tau, top, cum):
+    """cum[i] = the sum of the weights of particles 0 .. i; returns (the total, index of the
+    last particle of positive weight)."""
     total, last = 0.0, -1
     for i in range(score.shape[0]):
         k = cls[i]
-        w = particle_weight(score[i], rr[max(k, 0)], k >= 0, weight, tau, top)
-        total += w
-        last = i if w > 0.0 else last
+        wi = particle_weight(score[i], rr[max(k, 0)], k >= 0, weight, tau, top)
+        total += wi
+        cum[i] = total
+        last = i if wi > 0.0 else last
     return total, last
 
 
 @njit(cache=True, error_model="numpy")
-def update_kernel(particles, spare, cls, cls_out, rr, weight, tau, carry, u0, pooled):
+def update_kernel(particles, spare, cls, cls_out, rr, weight, tau, carry, u0, pooled, cum):
     """Observation, reciprocal-rank fusion and resampling (steps 9-17).
 
     score += rr[cls] (or = rr[cls] when not ``carry``; nothing for cls -1); weights by
-    ``particle_weight``, 0 for occupied particles, uniform over the free ones when all
-    weights vanish; systematic resampling with offset ``u0`` in [0, 1) copies rows of
-    ``particles``/``cls`` into ``spare``/``cls_out`` (a copy keeps its parent's score) and
-    max-pools the copies' scores per class into ``pooled``. The cumulative weights are re-summed during the
-    walk, in the same order, instead of stored. Returns the total weight; 0 means every
-    particle was occupied and nothing was written."""
+    ``particle_weight``, summed in order into the scratch ``cum`` (n,), 0 for occupied
+    particles, uniform over the free ones when all weights vanish; systematic resampling
+    with offset ``u0`` in [0, 1): copy j of ``particles``/``cls`` in ``spare``/``cls_out`` is
+    particle min(last, first i with cum[i] > (u0 + j) total / n), ``last`` the last one of
+    positive weight (a copy keeps its parent's score); then ``pooled`` = the copies' max
+    score per class. Returns the total weight; 0 means every particle was occupied and
+    nothing was written."""
     score = particles[4]
     n = score.shape[0]
     top = total = 0.0
@@ -152,32 +201,38 @@ def update_kernel(particles, spare, cls, cls_out, rr, weight, tau, carry, u0, po
         sc = score[i] + inc if carry else inc
         score[i] = sc
         top = max(top, sc if k >= 0 else 0.0)
-        w = particle_weight(sc, inc, k >= 0, weight if weight != 2 else 0, tau, top)
-        total += w
-        last = i if w > 0.0 else last
-    mode = weight
+        wi = particle_weight(sc, inc, k >= 0, weight if weight != 2 else 0, tau, top)
+        total += wi
+        cum[i] = total
+        last = i if wi > 0.0 else last
     if weight == 2:                    # exp((score - top) / tau) needs the top score first
-        total, last = total_weight(score, cls, rr, mode, tau, top)
+        total, last = cumulative_weights(score, cls, rr, weight, tau, top, cum)
     if total <= 0.0:
-        mode = 4
-        total, last = total_weight(score, cls, rr, mode, tau, top)
+        total, last = cumulative_weights(score, cls, rr, 4, tau, top, cum)
         if total <= 0.0:
             return 0.0
-    pooled[:] = 0.0
-    step = total / n
+    step, per_weight = total / n, n / total
+    first = np.empty(last, np.int32)      # first[i]: copy j where particle i + 1's copies start
+    for i in range(last):                 # an estimate, in a loop that vectorises
+        first[i] = np.int32(min(max(cum[i] * per_weight - u0 + 1.0, 0.0), float(n)))
+    for i in range(last):                 # made exact: the first j with (u0 + j) step >= cum[i]
+        j, a = first[i], cum[i]
+        if ((j > 0) and (u0 + (j - 1)) * step >= a) | ((j < n) and (u0 + j) * step < a):
+            while j > 0 and (u0 + (j - 1)) * step >= a:
+                j -= 1
+            while j < n and (u0 + j) * step < a:
+                j += 1
+            first[i] = j
+    starts = np.zeros(n + 1, np.int32)    # starts[j] = i: the copies of particle i start at j
+    for i in range(last):                 # (of particles without copies, the next one wins)
+        starts[first[i]] = i + 1
     i = 0
-    acc = particle_weight(score[0], rr[max(cls[0], 0)], cls[0] >= 0, mode, tau, top)
     for j in range(n):
-        u = (u0 + j) * step
-        while i < last and acc <= u:
-            i += 1
-            k = cls[i]
-            acc += particle_weight(score[i], rr[max(k, 0)], k >= 0, mode, tau, top)
+        i = max(i, starts[j])
         for r in range(5):
             spare[r, j] = particles[r, i]
-        k = cls[i]
-        cls_out[j] = k
-        pooled[k] = max(pooled[k], score[i])
+        cls_out[j] = cls[i]
+    pool_kernel(cls_out, spare[4], pooled)
     return total
 
 
@@ -191,12 +246,56 @@ def pool_kernel(cls, score, out):
             out[k] = score[i]
 
 
+_RUN_TABLES = {}   # free raster (shape, resolution, bytes) -> its motion.run_table
+
+
+def cached_run_table(free_map, res):
+    """``motion.run_table`` of a free raster, built once per raster in this process (read-only:
+    filters on the same raster share it)."""
+    key = (free_map.shape, float(res), np.packbits(free_map).tobytes())
+    if key not in _RUN_TABLES:
+        runs = run_table(free_map, res)
+        runs.flags.writeable = False
+        _RUN_TABLES[key] = runs
+    return _RUN_TABLES[key]
+
+
+@njit(cache=True, error_model="numpy")
+def top1_kernel(pooled, cls, tie_u):
+    """The class of highest ``pooled`` score; among tied ones those holding the most
+    particles (classes ``cls``), and of those the one at fraction ``tie_u`` in [0, 1) of
+    their ascending order."""
+    top = pooled.max()
+    n_top = 0
+    for k in range(pooled.shape[0]):
+        n_top += pooled[k] == top
+    mass = np.zeros(pooled.shape[0], np.int64)
+    if n_top > 1:
+        for i in range(cls.shape[0]):
+            if cls[i] >= 0:
+                mass[cls[i]] += 1
+    most = n_most = 0
+    for k in range(pooled.shape[0]):
+        if pooled[k] == top:
+            if mass[k] > most:
+                most, n_most = mass[k], 0
+            n_most += mass[k] == most
+    pick = min(int(tie_u * n_most), n_most - 1)
+    for k in range(pooled.shape[0]):
+        if pooled[k] == top and mass[k] == most:
+            if pick == 0:
+                return k
+            pick -= 1
+    return -1
+
+
 class Geometry(NamedTuple):
     """The map arguments every kernel takes after the particle arrays."""
     table: np.ndarray        # (nx * ny + 1,) int32: place index * n_bins per raster cell, -1
     grid: tuple              # (x0 m, y0 m, 1 / resolution 1/m, nx, ny) of the free raster
     cos_bounds: tuple        # cos(k * bin rad), k = 1 .. n_bins / 2 - 1
-    clearance: np.ndarray    # (nx * ny,) int32: ws.clearance, for motion.free_run
+    clearance: np.ndarray    # (nx * ny,) int32: ws.clearance, for motion.drive
+    runs: np.ndarray         # motion.run_table of the free raster, for motion.drive
 
     @property
     def lookup(self):
@@ -208,7 +307,8 @@ class RRPF:
     """Reciprocal-rank particle filter over grid place classes.
 
     ws: Workspace; its raster ``free_map`` is the filter's occupancy, the same the robot moves
-    in, and ``motion.free_run`` its drive, so particles stop at the obstacles the robot meets.
+    in, and ``motion.free_run`` its drive (answered through the raster's ``motion.run_table``
+    where it can, to the same bits), so particles stop at the obstacles the robot meets.
     places: GridPlaces with an even number of heading bins whose cells are aligned with that
     raster (cell_m a multiple of raster_res, same origin).
     motion_noise: the filter's own MotionNoise (per-particle Gaussian sd of each commanded
@@ -276,7 +376,8 @@ class RRPF:
             raise ValueError("free raster too large for int32 packed cells")
         a = np.arange(1, places.n_bins // 2) * places.bin_rad
         self.geometry = Geometry(np.append(table.ravel(), np.int32(-1)), ws.raster_grid,
-                                 tuple(np.cos(a)), ws.clearance)
+                                 tuple(np.cos(a)), ws.clearance,
+                                 cached_run_table(ws.free_map, ws.raster_res))
         self._free_iy, self._free_ix = np.nonzero(ws.free_map)
         self.rng = np.random.default_rng(seed)
         self._pools = {"normal": self.rng.standard_normal(max(pool_size, 8 * self.n),
@@ -287,12 +388,14 @@ class RRPF:
         self._particles, self._spare = np.empty((5, self.n)), np.empty((5, self.n))
         self._cls, self._cls_q = np.empty(self.n, np.int32), np.empty(self.n, np.int32)
         self._pooled = np.empty(self.n_classes)
+        self._cum_weights = np.empty(self.n)
         self._pooled_fresh = False             # _pooled holds class_scores of the particles
         self._tie_u = 0.5                      # uniform that breaks top-1 ties, per update
         self.n_reinit = 0
         self.min_ess, self.recovery_alpha = float(min_ess), recovery_alpha
         self.w_slow = self.w_fast = 0.0        # averages of the mean particle rr (recovery)
         self.n_resampled = self.n_injected = 0
+        self.n_driven = self.n_walked = 0      # particle drives; those the run table left
         self.reset()
 
     def _draw(self, kind, size):
@@ -343,10 +446,11 @@ class RRPF:
             raise ValueError(f"action must be finite (r deg, f m >= 0), got {action}")
         rot_sd, fwd_sd = self.motion_noise.sd(r_deg, f_m)
         rot = math.radians(r_deg)
-        predict_kernel(self._particles, self._cls, math.cos(rot), math.sin(rot),
-                       math.radians(rot_sd), f_m, fwd_sd, self._draw("normal", 2 * self.n),
-                       COLLISIONS.index(self.collision), -1 if bumped is None else int(bumped),
-                       *self.geometry)
+        self.n_walked += predict_kernel(
+            self._particles, self._cls, math.cos(rot), math.sin(rot), math.radians(rot_sd), f_m,
+            fwd_sd, self._draw("normal", 2 * self.n), COLLISIONS.index(self.collision),
+            -1 if bumped is None else int(bumped), *self.geometry)
+        self.n_driven += self.n if f_m > 0 else 0
         self._pooled_fresh = False
 
     def update(self, rr):
@@ -422,7 +526,7 @@ class RRPF:
         self.n_resampled += 1
         total = update_kernel(self._particles, self._spare, self._cls, self._cls_q, rr,
                               WEIGHTS.index(self.weight), self.tau, self.carry,
-                              self._draw("uniform", 1)[0], self._pooled)
+                              self._draw("uniform", 1)[0], self._pooled, self._cum_weights)
         if total > 0.0:
             self._particles, self._spare = self._spare, self._particles
             self._cls, self._cls_q = self._cls_q, self._cls
@@ -443,12 +547,7 @@ class RRPF:
     def top1(self):
         """The class of highest pooled score; ties go to the class holding the most particles,
         and any tie left to one drawn uniformly at this update (never by class id)."""
-        pooled = self._pool()
-        best = np.flatnonzero(pooled == pooled.max())
-        if len(best) > 1:
-            mass = np.bincount(self._cls[self._cls >= 0], minlength=self.n_classes)[best]
-            best = best[mass == mass.max()]
-        return int(best[min(int(self._tie_u * len(best)), len(best) - 1)])
+        return int(top1_kernel(self._pool(), self._cls, self._tie_u))
 
     def pose_estimate(self, top1=None):
         """(x m, y m, theta rad in [0, 2 pi)): the score-weighted mean position and circular

@@ -11,7 +11,8 @@ from egoloc import rrpf
 from egoloc.episode import TABLE1_ACTIONS, Robot
 from egoloc.rrpf import reciprocal_ranks
 from egoloc.places import GridPlaces
-from egoloc.workspace.motion import free_run
+from egoloc.workspace.motion import (STOP_GAP_M, drive, free_run, run_index, run_table,
+                                     table_run)
 
 
 def on_free_map(ws, x, y):
@@ -82,6 +83,78 @@ def test_free_run_stops_where_the_fine_walk_is_first_blocked(presets, name):
     # free all the way by the fine walk: the full drive, but for a path clipping a corner
     # of an occupied cell by less than a millimetre
     assert np.mean(done[~blocked] == dist[~blocked]) > 0.995
+
+
+def plain_walk(free, grid, x, y, c, s, distance):
+    """``free_run`` written plainly: from cell boundary to cell boundary (no clearance jumps)
+    until the first occupied cell the path enters (through a corner: or either side cell),
+    stopping STOP_GAP_M short of it; then backed off while the end point, computed as
+    callers do, lies on an occupied cell."""
+    x0, y0, inv_res, nx, ny = grid
+    res = 1.0 / inv_res
+
+    def free_cell(ix, iy):
+        return 0 <= ix < nx and 0 <= iy < ny and bool(free[iy, ix])
+
+    def free_at(px, py):
+        fx, fy = (px - x0) * inv_res, (py - y0) * inv_res
+        return 0.0 <= fx < nx and 0.0 <= fy < ny and bool(free[int(fy), int(fx)])
+
+    ix, iy = math.floor((x - x0) * inv_res), math.floor((y - y0) * inv_res)
+    t = 0.0
+    if distance > 0.0 and math.isfinite(distance) and free_cell(ix, iy):
+        sx, sy = (1 if c > 0.0 else -1), (1 if s > 0.0 else -1)
+        while True:
+            tx = (x0 + (ix + (sx > 0)) * res - x) / c if c != 0.0 else math.inf
+            ty = (y0 + (iy + (sy > 0)) * res - y) / s if s != 0.0 else math.inf
+            if min(tx, ty) > distance:
+                t = distance
+                break
+            jx, jy = (ix + sx if tx <= ty else ix), (iy + sy if ty <= tx else iy)
+            if not free_cell(jx, jy) or (tx == ty and not (free_cell(jx, iy)
+                                                           and free_cell(ix, jy))):
+                t = max(0.0, min(tx, ty) - STOP_GAP_M)
+                break
+            ix, iy = jx, jy
+    for _ in range(4):
+        if free_at(x + t * c, y + t * s):
+            return t
+        t = max(0.0, t - STOP_GAP_M)
+    return 0.0
+
+
+@pytest.mark.parametrize("name", ["ws801", "ws808"])
+def test_table_drive_equals_the_plain_walk(presets, name):
+    """``motion.drive`` (the run table's answer where it has one) and ``free_run`` both equal
+    the plain cell-by-cell walk, to the last bit, on drives from anywhere and from next to
+    obstacles, in any direction and along the axes and diagonals, short and past the table's
+    cap; most of them the table answers, and most of the blocked ones at a wall line."""
+    ws = presets[name]
+    x0, y0, inv_res, nx, ny = grid = ws.raster_grid
+    runs = run_table(ws.free_map, ws.raster_res)
+    rng = np.random.default_rng(12)
+    n = 6000
+    near = np.argwhere(ws.clearance.reshape(ny, nx) == 0)      # free cells by obstacles
+    pick = near[rng.integers(len(near), size=n // 2)]
+    start = np.vstack([ws.sample_free_poses(n - n // 2, rng)[:, :2],
+                       np.column_stack([x0 + (pick[:, 1] + rng.random(n // 2)) / inv_res,
+                                        y0 + (pick[:, 0] + rng.random(n // 2)) / inv_res])])
+    theta = rng.uniform(0, 2 * np.pi, n)
+    theta[::5] = rng.integers(0, 8, len(theta[::5])) * np.pi / 4   # axes and diagonals
+    dist = rng.uniform(0.0, 2.5, n)
+    answered = line = blocked = 0
+    for (x, y), th, d in zip(start, theta, dist):
+        c, s = math.cos(th), math.sin(th)
+        ref = plain_walk(ws.free_map, grid, x, y, c, s, d)
+        assert drive(x, y, c, s, d, runs, ws.clearance, nx, ny, x0, y0, inv_res) == ref
+        assert free_run(x, y, c, s, d, ws.clearance, nx, ny, x0, y0, inv_res) == ref
+        entry = runs[run_index(x, y, c, s, nx, ny, x0, y0, inv_res)]
+        known = table_run(x, y, c, s, d, entry, x0, y0, inv_res) >= 0.0
+        answered += known
+        blocked += ref < d
+        line += known and ref < d and entry >= 32768
+    assert answered > 0.6 * n and line > 0.5 * blocked and blocked > 0.3 * n, \
+        (answered, line, blocked)
 
 
 @pytest.mark.parametrize("name", ["ws800", "ws801", "ws802", "ws806", "ws808"])

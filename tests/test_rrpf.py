@@ -98,7 +98,8 @@ def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot, co
     assert (dead == 0) if collision == "stop" else (0 < dead < pf.n), dead
 
     Q, cls_out, pooled = np.empty_like(P), np.empty_like(cls), np.empty(pf.n_classes)
-    total = rrpf.update_kernel(P, Q, cls, cls_out, rr, weight, 0.25, carry, u0, pooled)
+    total = rrpf.update_kernel(P, Q, cls, cls_out, rr, weight, 0.25, carry, u0, pooled,
+                               np.empty(pf.n))
     assert total > 0
     q = np.array(picked)
     np.testing.assert_array_equal(cls_out, picked_cls)
@@ -112,6 +113,44 @@ def test_kernels_equal_plain_transcription(ws801, places, weight, carry, rot, co
     for k, sc in zip(picked_cls, q[:, 3]):
         ref[k] = max(ref[k], sc)
     np.testing.assert_array_equal(pooled, ref)
+
+
+@pytest.mark.parametrize("collision", rrpf.COLLISIONS)
+def test_predict_by_the_run_table_equals_predict_by_walks(ws801, places, collision):
+    """The kernel's drives answered by the run table, and the walks it leaves, give exactly
+    the particles and classes of walking every drive (an all-zero table), for filters
+    gathered at walls by earlier drives, short and long drives, every collision rule."""
+    pf = rrpf.RRPF(ws801, places, n_particles=4000, seed=2)
+    rng = np.random.default_rng(5)
+    walks_only = pf.geometry._replace(runs=np.zeros_like(pf.geometry.runs))
+    for fwd in (1.5, 0.5, 1.0, 2.5, 0.0):
+        rot = rng.uniform(-math.pi, math.pi)
+        z = rng.standard_normal(2 * pf.n, dtype=np.float32)
+        out = []
+        for geometry in (pf.geometry, walks_only):
+            P, cls = pf._particles.copy(), pf._cls.copy()
+            rrpf.predict_kernel(P, cls, math.cos(rot), math.sin(rot), 0.05, fwd, 0.1, z,
+                                rrpf.COLLISIONS.index(collision), 1, *geometry)
+            out.append((P, cls))
+        np.testing.assert_array_equal(out[0][0], out[1][0])
+        np.testing.assert_array_equal(out[0][1], out[1][1])
+        pf.predict((math.degrees(rot), fwd))      # walls gather particles
+        pf.update(np.full(places.n_classes, 0.5))
+
+
+def test_top1_kernel_equals_the_plain_rule():
+    """Highest pooled score; ties to the most particles; any tie left by the fraction tie_u
+    of the tied classes in id order."""
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        k = int(rng.integers(1, 30))
+        pooled = rng.integers(0, 3, k).astype(float)
+        cls = rng.integers(-1, k, int(rng.integers(1, 60))).astype(np.int32)
+        tie_u = rng.random()
+        best = np.flatnonzero(pooled == pooled.max())
+        mass = np.bincount(cls[cls >= 0], minlength=k)[best]
+        best = best[mass == mass.max()]
+        assert rrpf.top1_kernel(pooled, cls, tie_u) == best[int(tie_u * len(best))]
 
 
 def test_turn_noise_beyond_the_series_range_is_refused(ws801, places):
