@@ -34,9 +34,11 @@ PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
 WORKSPACES = ("ws800", "ws801", "ws802", "ws806", "ws808")
 # Table 1's rows: the paper's three (active: the paper's NNQL planner), and the best fixed
 # policy (the one action with the best top-1 on validation episodes, per preset and classifier)
-MODES = ("active", "fixed", "passive", "single")
-ROW_NAMES = {"active": "active (paper NNQL)", "fixed": "best fixed action",
-             "passive": "passive (random actions)", "single": "single view"}
+MODES = ("active", "lookahead", "fixed", "passive", "single")
+ROW_NAMES = {"active": "active (paper NNQL)", "lookahead": "look-ahead planner",
+             "fixed": "best fixed action", "passive": "passive (random actions)",
+             "single": "single view"}
+ROBOT_MODE = {"lookahead": "active", "fixed": "active"}   # rows whose planner acts
 
 
 @dataclass(frozen=True)
@@ -192,6 +194,38 @@ FIXED_SETTINGS = ("n_val_episodes", "n_particles", "n_cycles", "seed", "noise_le
                   "bin_deg")
 
 
+def lookahead_path(table1_dir, ws_name, clf_name):
+    """Where Table 1 saves the look-ahead planner of (workspace, classifier)."""
+    return planner_path(table1_dir, ws_name, clf_name).removesuffix(".npz") + "-lookahead.npz"
+
+
+def _lookahead_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
+    """Build the look-ahead planner of one (workspace, classifier) from the classifier's
+    training views (their poses, and the classifier's own scores of them) and save it;
+    returns (its record, its seconds). One of the same classifier and dataset is reused; a
+    damaged or foreign one is announced and rebuilt (an error without ``rebuild``)."""
+    from egoloc import dataset
+    from egoloc.fileio import ArtifactError, rebuild_or_refuse
+    from egoloc.planners.lookahead import LookAheadPlanner
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    path = lookahead_path(out, ws_name, clf_name)
+    expect = planner_provenance(ws_name, robot.classifier)
+    if os.path.exists(path):
+        try:
+            LookAheadPlanner.load(path, expect)
+            return {"workspace": ws_name, "classifier": clf_name}, {
+                "workspace": ws_name, "classifier": clf_name, "reused": True}
+        except ArtifactError as e:
+            rebuild_or_refuse("look-ahead planner", e, rebuild)
+    t0 = time.perf_counter()
+    ds = dataset.get(_train_config(cfg, ws_name, clf_name).dataset_config(), root=data_root,
+                     progress=False)
+    LookAheadPlanner.build(robot.ws, robot.places, robot.classifier, ds.train.poses,
+                           ds.train.maps, TABLE1_ACTIONS, seed=cfg.seed).save(path, expect)
+    return {"workspace": ws_name, "classifier": clf_name}, {
+        "workspace": ws_name, "classifier": clf_name, "train_seconds": time.perf_counter() - t0}
+
+
 def fixed_path(table1_dir, ws_name, clf_name):
     """Where Table 1 records the best fixed action of (workspace, classifier)."""
     return planner_path(table1_dir, ws_name, clf_name).removesuffix(".npz") + "-fixed.json"
@@ -239,6 +273,11 @@ def _set_planner(robot, mode, table1_dir, ws_name, clf_name):
     """Give ``robot`` the planner of row ``mode`` of the Table 1 run in ``table1_dir``."""
     if mode == "active":
         robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
+    elif mode == "lookahead":
+        from egoloc.planners.lookahead import LookAheadPlanner
+        robot.planner = LookAheadPlanner.load(
+            lookahead_path(table1_dir, ws_name, clf_name),
+            planner_provenance(ws_name, robot.classifier))
     elif mode == "fixed":
         from egoloc.planners import FixedAction
         path = fixed_path(table1_dir, ws_name, clf_name)
@@ -259,7 +298,7 @@ def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
     rows = []
     for i in range(first, last):
         pose, rng = test_episode(robot.ws, cfg, i)
-        res = robot.episode(pose, "active" if mode == "fixed" else mode, rng, episode_index=i)
+        res = robot.episode(pose, ROBOT_MODE.get(mode, mode), rng, episode_index=i)
         end = res.cycles[-1]
         rows.append({"workspace": ws_name, "classifier": clf_name, "mode": mode,
                      "episode": i, "success": int(res.success), "top1": end.top1,
@@ -292,7 +331,8 @@ def summarise(rows):
     return metrics
 
 
-COMPARISONS = (("active", "passive"), ("active", "fixed"), ("fixed", "passive"))
+COMPARISONS = (("active", "passive"), ("active", "fixed"), ("lookahead", "passive"),
+               ("lookahead", "fixed"), ("fixed", "passive"))
 
 
 def paired_tests(rows):
@@ -553,7 +593,8 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     keys = sorted(trainings, key=lambda k: (k[1].classifier != "gcn", -k[1].n_train))
     t_round = time.perf_counter()
     done = runner.map(_training_job, [
-        (trainings[k], [(mode, (plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild))
+        (trainings[k], [(mode, (plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
+                         + ((plans[p][2],) if mode == "lookahead" else ()))
                         for mode, p, ws, clf in followups[k]]) for k in keys],
         desc="classifiers and planners",
         name=lambda job: f"({job[0][1]}, {job[0][2]} in {job[0][4]})")
@@ -607,9 +648,11 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     return metrics
 
 
-# what a row needs once its classifier is trained: a planner trained, a fixed action chosen
-FOLLOWUPS = {"active": _planner_job, "fixed": _fixed_job}
-FOLLOWUP_PHASE = {"active": "planners", "fixed": "best fixed choice"}
+# what a row needs once its classifier is trained: a planner trained or built, a fixed action
+# chosen
+FOLLOWUPS = {"active": _planner_job, "lookahead": _lookahead_job, "fixed": _fixed_job}
+FOLLOWUP_PHASE = {"active": "planners", "lookahead": "look-ahead build",
+                  "fixed": "best fixed choice"}
 
 
 def _training_job(classifier_args, followups):
@@ -636,7 +679,8 @@ def _add_phase(phases, phase, ws, cpu_seconds, wall_seconds=None):
         entry["wall_seconds"] = entry.get("wall_seconds", 0.0) + wall_seconds
 
 
-PHASES = ("datasets", "classifiers", "planners", "best fixed choice", "test episodes")
+PHASES = ("datasets", "classifiers", "planners", "look-ahead build", "best fixed choice",
+          "test episodes")
 SHARED_ROUND = "classifiers and planners"    # one round of jobs: wall time of both together
 
 
@@ -648,7 +692,7 @@ def phases_markdown(phases, wall_s):
              "|---|" + "---|" * (len(names) + 2)]
     for phase in PHASES:
         cpu = phases.get(phase, {}).get("cpu_seconds", {})
-        shared = phase in ("classifiers", "planners", "best fixed choice")
+        shared = phase in ("classifiers", "planners", "look-ahead build", "best fixed choice")
         wall = phases.get(SHARED_ROUND if shared else phase, {}).get("wall_seconds")
         wall_text = "" if wall is None else f"{wall:.0f}" + (f" ({SHARED_ROUND})" if shared
                                                              else "")
@@ -723,7 +767,7 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
     _set_planner(robot, mode, table1_dir, ws_name, clf_name)
     ws = robot.ws
     start, rng = test_episode(ws, cfg, index)
-    res = robot.episode(start, "active" if mode == "fixed" else mode, rng, episode_index=index,
+    res = robot.episode(start, ROBOT_MODE.get(mode, mode), rng, episode_index=index,
                         record=True)
     lines = [f"{ws.name} {mode} {clf_name}, test episode {index}:"]
     for t, c in enumerate(res.cycles):
