@@ -3,10 +3,13 @@ import json
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from egoloc.gcn import GCN, GCNClassifier, GCNConfig, GCNLayer, collate, train_gcn
+from egoloc import gcn
+from egoloc.gcn import (GCN, READOUTS, GCNClassifier, GCNConfig, GCNLayer, PackedMaps, collate,
+                        train_gcn)
 from egoloc.rrpf import reciprocal_ranks
-from egoloc.scene_graph import N_FEATURES, EgoMap
+from egoloc.scene_graph import N_FEATURES, EgoMap, one_hot
 
 
 def random_map(rng, n, p=0.3):
@@ -67,9 +70,12 @@ def test_batched_equals_one_by_one_and_fast_path(clf):
     batched = clf.scores_batch(maps)
     single = np.concatenate([clf.scores_batch([m]) for m in maps])
     fast = np.stack([clf.scores(m) for m in maps])
+    with torch.no_grad():
+        plain_torch = clf.model_(*collate(maps)).double().numpy()
     assert batched.shape == (5, 5) and fast.dtype == np.float64
     np.testing.assert_allclose(batched, single, atol=1e-5)
     np.testing.assert_allclose(fast, batched, atol=1e-5)
+    np.testing.assert_allclose(plain_torch, batched, atol=1e-5)
     assert np.abs(batched).max() > 0.05     # not trivially zero
 
 
@@ -158,3 +164,161 @@ def test_learns_synthetic_places_deterministically(synthetic_places):
     c = train_gcn(maps[:64], y[:64], GCNConfig(n_classes=6, epochs=1), progress=False)
     for k, v in b.model_.state_dict().items():
         assert torch.equal(v, c.model_.state_dict()[k]), k
+
+
+def directed_map(rng, n, m):
+    """n nodes and m random directed edges (source, target), repeats and self-loops included."""
+    f = rng.integers(0, N_FEATURES, n)
+    edges = rng.integers(0, n, (2, m)) if n else np.zeros((2, 0), np.int64)
+    return EgoMap(one_hot(f), edges, f // 10, np.zeros((n, 4), np.int64))
+
+
+def odd_maps(rng):
+    """Empty maps, a lone node, a node with only a self-loop, directed graphs with repeated
+    edges and self-loops, and symmetric ones."""
+    lone_loop = EgoMap(one_hot([7, 9]), np.array([[0], [0]]), np.zeros(2, np.int64),
+                       np.zeros((2, 4), np.int64))
+    return [EgoMap.from_features([], []), directed_map(rng, 1, 0), lone_loop,
+            directed_map(rng, 5, 14), EgoMap.from_features([], []), directed_map(rng, 9, 30),
+            random_map(rng, 12), random_map(rng, 4, p=1.0)]
+
+
+def random_params(rng, hidden, n_classes, readout):
+    """(w1, b1, w2, b2, w_head, b_head) float32, biases non-zero so that ReLUs cut both ways."""
+    shapes = [(N_FEATURES, hidden), (hidden,), (hidden, hidden), (hidden,),
+              (n_classes, READOUTS[readout] * hidden), (n_classes,)]
+    return [rng.normal(0.0, 0.5, shape).astype(np.float32) for shape in shapes]
+
+
+def dense_a_hat(emap):
+    """D^-1/2 (A + I) D^-1/2 written out: A[target, source] counts the edges, self-loops of
+    edge_index dropped."""
+    n = emap.n_nodes
+    a = np.eye(n)
+    for s, d in emap.edge_index.T:
+        if s != d:
+            a[d, s] += 1.0
+    dinv = a.sum(axis=1) ** -0.5
+    return dinv[:, None] * a * dinv[None, :]
+
+
+def plain_logits(params, emap, readout):
+    """(K,) float64 logits of one map, the formula in dense numpy."""
+    w1, b1, w2, b2, wh, bh = [p.astype(np.float64) for p in params]
+    a = dense_a_hat(emap)
+    h = np.maximum(a @ emap.x @ w1 + b1, 0.0)
+    h = np.maximum(a @ h @ w2 + b2, 0.0)
+    pooled = h.mean(axis=0) if emap.n_nodes else np.zeros(len(b2))
+    if readout == "sum+mean":
+        pooled = np.concatenate([pooled, h.sum(axis=0)])
+    return pooled @ wh.T + bh
+
+
+def plain_torch_logits(params, emap, readout):
+    """plain_logits in float64 torch, differentiable in params (torch tensors)."""
+    w1, b1, w2, b2, wh, bh = params
+    a = torch.from_numpy(dense_a_hat(emap))
+    h = torch.relu(a @ torch.from_numpy(emap.x.astype(np.float64)) @ w1 + b1)
+    h = torch.relu(a @ h @ w2 + b2)
+    pooled = h.mean(dim=0) if emap.n_nodes else torch.zeros(len(b2), dtype=torch.float64)
+    if readout == "sum+mean":
+        pooled = torch.cat([pooled, h.sum(dim=0)])
+    return pooled @ wh.T + bh
+
+
+@pytest.mark.parametrize("readout", list(READOUTS))
+def test_packed_forward_equals_dense_formula(readout):
+    rng = np.random.default_rng(6)
+    maps = odd_maps(rng)
+    params = random_params(rng, 8, 5, readout)
+    packed = PackedMaps(maps)
+    idx = np.array([3, 0, 7, 5, 1, 2, 4, 6, 3])     # any order, a map twice
+    graph_ptr, h1, h2, pooled, logits = gcn._forward(params, packed, idx, readout == "sum+mean")
+    assert graph_ptr.tolist() == np.concatenate([[0], np.cumsum(
+        [maps[i].n_nodes for i in idx])]).tolist()
+    expected = np.stack([plain_logits(params, maps[i], readout) for i in idx])
+    np.testing.assert_allclose(logits, expected, rtol=1e-5, atol=1e-5)
+    assert np.abs(expected - params[-1]).max() > 0.1 and logits.dtype == np.float32  # not just b
+
+
+@pytest.mark.parametrize("readout", list(READOUTS))
+def test_backward_equals_autograd_of_dense_formula(readout):
+    rng = np.random.default_rng(7)
+    maps = odd_maps(rng)
+    params = random_params(rng, 8, 5, readout)
+    idx = np.array([5, 0, 3, 7, 2, 6, 1])
+    y = rng.integers(0, 5, len(idx))
+    packed = PackedMaps(maps)
+    forward = gcn._forward(params, packed, idx, readout == "sum+mean")
+    d_logits = np.empty_like(forward[-1])
+    loss, correct = gcn._cross_entropy(forward[-1], y, d_logits)
+    grads = [np.full_like(p, np.nan) for p in params]    # every entry must be written
+    gcn._backward(params, packed, idx, forward, d_logits, grads)
+
+    leaves = [torch.tensor(p, dtype=torch.float64, requires_grad=True) for p in params]
+    logits = torch.stack([plain_torch_logits(leaves, maps[i], readout) for i in idx])
+    ref_loss = F.cross_entropy(logits, torch.from_numpy(y))
+    ref_loss.backward()
+    assert loss == pytest.approx(ref_loss.item(), rel=1e-5)
+    assert correct == int((logits.argmax(dim=1).numpy() == y).sum())
+    for name, g, leaf in zip(("w1", "b1", "w2", "b2", "w_head", "b_head"), grads, leaves):
+        ref = leaf.grad.numpy()
+        assert np.abs(ref).max() > 0, name
+        np.testing.assert_allclose(g, ref, rtol=1e-4, atol=1e-6 * np.abs(ref).max(),
+                                   err_msg=name)
+
+
+def reference_train(maps, y, config):
+    """Training as it was written in plain torch: collate each batch, autograd, Adam."""
+    model = gcn._build(config).train()
+    y = torch.as_tensor(y)
+    gen = torch.Generator().manual_seed(config.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    for _ in range(config.epochs):
+        perm = torch.randperm(len(maps), generator=gen)
+        for i in range(0, len(maps), config.batch_size):
+            idx = perm[i:i + config.batch_size]
+            loss = F.cross_entropy(model(*collate([maps[j] for j in idx.tolist()])), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return model
+
+
+def test_training_equals_plain_torch_training(synthetic_places):
+    maps, y = synthetic_places
+    maps, y = maps[:80] + [EgoMap.from_features([], [])], np.append(y[:80], 2)
+    config = GCNConfig(n_classes=6, hidden=32, epochs=3, batch_size=16, seed=3)
+    got = gcn._train(maps, y, config, progress=False).state_dict()
+    ref = reference_train(maps, y, config).state_dict()
+    init = gcn._build(config).state_dict()
+    for k, v in ref.items():
+        moved = (v - init[k]).abs().max().item()
+        assert moved > 1e-3, k                  # the weights did train
+        np.testing.assert_allclose(got[k].numpy(), v.numpy(), atol=2e-3 * moved, err_msg=k)
+
+
+def test_packed_maps_refuse_what_the_kernels_cannot_take():
+    rng = np.random.default_rng(8)
+    good = random_map(rng, 4)
+    outside = EgoMap(good.x, np.array([[0, 1], [1, 4]]), good.node_labels, good.boxes)
+    with pytest.raises(ValueError, match="past its map"):
+        PackedMaps([good, outside])
+    two_hot = good.x.copy()
+    two_hot[1, 5] = 1.0
+    with pytest.raises(ValueError, match="one-hot"):
+        PackedMaps([good, EgoMap(two_hot, good.edge_index, good.node_labels, good.boxes)])
+    with pytest.raises(ValueError, match="one-hot"):
+        PackedMaps([good], in_features=N_FEATURES + 1)
+    assert len(PackedMaps([])) == 0
+
+
+def test_speed_functions_train_and_time(synthetic_places):
+    from egoloc.experiments.speed_gcn import profile_epoch, train_throughput
+    maps, y = synthetic_places
+    out = train_throughput(maps[:200], y[:200], 6, hidden=64, epochs=10, val_maps=maps[200:],
+                           val_y=y[200:])
+    assert out["val_top1"] > 90 and out["samples_per_s"] > 0 and out["n_train"] == 200
+    phases = profile_epoch(maps, y, 6, hidden=64)
+    assert phases["collate"] == 0.0 and phases["prepare"] > 0 and phases["forward"] > 0
+    assert sum(phases[k] for k in ("prepare", "forward", "backward", "step")) <= phases["total"]
