@@ -16,7 +16,8 @@ import numpy as np
 from tqdm import tqdm
 
 from egoloc.fileio import ArtifactError, read_npz, write_npz
-from egoloc.scene_graph import N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse
+from egoloc.scene_graph import (N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse,
+                                parse_many)
 
 FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
 SPLITS = ("train", "test")
@@ -171,18 +172,35 @@ def workspace_for(config):
     return workspace.load(config.workspace)
 
 
+def _stored(flat):
+    """``scene_graph.parse_many``'s flat maps in the dtypes of ``_pack``."""
+    return {"features": flat["features"].astype(np.int16), "node_ptr": flat["node_ptr"],
+            "boxes": flat["boxes"].astype(np.int16), "edges": flat["edges"].astype(np.int32),
+            "edge_ptr": flat["edge_ptr"]}
+
+
+CHUNK = 32   # views rendered and perturbed at a time
+
+
 def perceive(ws, poses, noise, rng):
-    """EgoMaps of poses as the robot perceives them: render, segmentation noise, parse."""
-    views, ids = ws.render_many(poses, with_ids=True)
-    return [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
+    """The packed EgoMaps (``_pack``) of poses as the robot perceives them: render, segmentation
+    noise (view after view, from ``rng``), parse."""
+    cam = ws.camera
+    perceived = np.empty((len(poses), cam.height, cam.width), np.uint8)
+    for a in range(0, len(poses), CHUNK):
+        views, ids = ws.render_many(poses[a:a + CHUNK], with_ids=True)
+        noise.many(views, rng, ids, out=perceived[a:a + CHUNK])
+    return _stored(parse_many(perceived))
 
 
 BLOCK = 500   # views per noise stream: block b of split i draws from rng([seed, i, 2, b])
-JOB_BLOCKS = 20   # blocks per job when a runner spreads a dataset over workers
+JOB_BLOCKS = 20   # most blocks per job when a runner spreads a dataset over workers
+JOBS_PER_WORKER = 8
 
 
 @functools.lru_cache(maxsize=2)
 def _preset(name):
+    """A preset workspace, built once per process (in ``build`` and in its workers)."""
     from egoloc import workspace
     return workspace.load(name)
 
@@ -192,11 +210,18 @@ def block_job(workspace, noise_level, seed, split, first_block, poses):
     of split ``split``, each perceived through its own noise stream: a job of ``build``."""
     from egoloc.workspace import SegmentationNoise
     ws, noise = _preset(workspace), SegmentationNoise(noise_level)
-    maps = []
-    for b, a in enumerate(range(0, len(poses), BLOCK)):
-        maps += perceive(ws, poses[a:a + BLOCK], noise,
-                         np.random.default_rng([seed, split, 2, first_block + b]))
-    return _pack(maps)
+    return _joined([perceive(ws, poses[a:a + BLOCK], noise,
+                             np.random.default_rng([seed, split, 2, first_block + b]))
+                    for b, a in enumerate(range(0, len(poses), BLOCK))])
+
+
+def _joined(packed):
+    """One packed dict of several, in order."""
+    out = {k: np.concatenate([p[k] for p in packed]) for k in ("features", "boxes", "edges")}
+    for k, part in (("node_ptr", "features"), ("edge_ptr", "edges")):
+        starts = np.cumsum([0] + [len(p[part]) for p in packed[:-1]])
+        out[k] = np.concatenate([[0]] + [p[k][1:] + s for p, s in zip(packed, starts)])
+    return out
 
 
 def build(config, progress=True, runner=None):
@@ -204,11 +229,11 @@ def build(config, progress=True, runner=None):
     are jobs of ``runner`` (an ``egoloc.jobs.Runner``; None: in this process)."""
     from egoloc import workspace
     from egoloc.jobs import Runner
-    ws = workspace.load(config.workspace)
+    ws = (_preset(config.workspace) if config.workspace in workspace.PRESETS else
+          workspace.load(config.workspace))
     if isinstance(ws, workspace.RecordedWorkspace):
         return build_recorded(config, ws, progress)
     runner = runner or Runner(1)
-    per_job = BLOCK * (1 if runner.in_process else JOB_BLOCKS)
     splits = {}
     train_poses = None
     for i, (name, n) in enumerate(zip(SPLITS, (config.n_train, config.n_test))):
@@ -217,7 +242,8 @@ def build(config, progress=True, runner=None):
         train_poses = poses if train_poses is None else train_poses
         splits[name] = poses
     places = make_places(ws, config.classes, train_poses, config.seed, *place_grid(config))
-    out = {}
+    classes, jobs = {}, []
+    per_job = BLOCK * _blocks_per_job(runner, config.n_train + config.n_test)
     for i, name in enumerate(SPLITS):
         poses = splits[name]
         y = places.classify(poses)
@@ -227,13 +253,24 @@ def build(config, progress=True, runner=None):
             bad = np.nonzero(y < 0)[0]
             poses[bad] = ws.sample_free_poses(len(bad), rng)
             y[bad] = places.classify(poses[bad])
-        jobs = [(config.workspace, config.noise_level, config.seed, i, a // BLOCK,
-                 poses[a:a + per_job]) for a in range(0, len(poses), per_job)]
-        packed = runner.map(block_job, jobs, desc=f"{config.workspace} {name}",
-                            progress=progress, size=lambda job: len(job[-1]), unit="view")
-        maps = [m for p in packed for m in _unpack(**p)]
-        out[name] = Split(poses, y, maps)
+        classes[name] = y
+        jobs += [(config.workspace, config.noise_level, config.seed, i, a // BLOCK,
+                  poses[a:a + per_job]) for a in range(0, len(poses), per_job)]
+    packed = runner.map(block_job, jobs, desc=f"{config.workspace} views", progress=progress,
+                        size=lambda job: len(job[-1]), unit="view")
+    out = {name: Split(splits[name], classes[name],
+                       [m for job, p in zip(jobs, packed) if job[3] == i for m in _unpack(**p)])
+           for i, name in enumerate(SPLITS)}
     return Dataset(config, places, out["train"], out["test"])
+
+
+def _blocks_per_job(runner, n_views):
+    """Blocks per job: one in this process; on workers, enough jobs for JOBS_PER_WORKER each
+    (a worker that finishes early takes the next), at most JOB_BLOCKS."""
+    if runner.in_process:
+        return 1
+    blocks = -(-n_views // BLOCK)
+    return int(np.clip(blocks // (JOBS_PER_WORKER * runner.jobs), 1, JOB_BLOCKS))
 
 
 def build_recorded(config, ws, progress=True):

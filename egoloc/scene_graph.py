@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 from egoloc.labels import LABELS
 
@@ -78,6 +79,15 @@ def label_regions(img, with_comp=True):
     index v * W + u), as (n,), (n,), (n, 4) and (n,) int64 arrays; regions are numbered in
     raster order of their first pixel.
     """
+    comp = np.empty(img.shape if with_comp else (0, 0), np.int32)
+    return (comp,) + regions_into(img, comp)
+
+
+@njit(cache=True)
+def regions_into(img, comp):
+    """``label_regions`` writing the region ids into ``comp`` (H, W) int32 (nowhere when it
+    is (0, 0)); returns the per-region arrays."""
+    with_comp = comp.shape[0] > 0
     h, w = img.shape
     max_runs = h * w
     r_row = np.empty(max_runs, np.int64)
@@ -85,33 +95,40 @@ def label_regions(img, with_comp=True):
     r_u1 = np.empty(max_runs, np.int64)
     r_lab = np.empty(max_runs, np.uint8)
     parent = np.empty(max_runs, np.int64)
+    # run ends of a row as bytes (1 where the next pixel differs), read 8 at a time
+    ends = np.zeros(-(-w // 8) * 8, np.uint8)
+    words = ends.view(np.uint64)
     n_runs = 0
     prev0 = prev1 = 0                       # runs [prev0, prev1) belong to the previous row
     for v in range(h):
+        row = img[v]
+        for u in range(w - 1):
+            ends[u] = row[u] != row[u + 1]
+        ends[w - 1] = 1
         row0 = n_runs
         j0 = prev0                          # the first run above that can still touch one here
         u = 0
-        while u < w:
-            lab = img[v, u]
-            e = u
-            while e + 1 < w and img[v, e + 1] == lab:
-                e += 1
-            r_row[n_runs], r_u0[n_runs], r_u1[n_runs], r_lab[n_runs] = v, u, e, lab
-            parent[n_runs] = n_runs
-            # join runs of the row above with the same label touching [u - 1, e + 1]
-            while j0 < prev1 and r_u1[j0] < u - 1:
-                j0 += 1
-            for j in range(j0, prev1):
-                if r_u0[j] > e + 1:
-                    break
-                if r_lab[j] == lab:
-                    a, b = _find(parent, n_runs), _find(parent, j)
-                    if a != b:
-                        parent[max(a, b)] = min(a, b)
-            n_runs += 1
-            u = e + 1
+        for k in range(len(words)):
+            word = words[k]
+            while word:
+                e = 8 * k + trailing_zeros(word) // 8
+                word &= word - np.uint64(1)
+                lab = row[u]
+                r_row[n_runs], r_u0[n_runs], r_u1[n_runs], r_lab[n_runs] = v, u, e, lab
+                parent[n_runs] = n_runs
+                # join runs of the row above with the same label touching [u - 1, e + 1]
+                while j0 < prev1 and r_u1[j0] < u - 1:
+                    j0 += 1
+                for j in range(j0, prev1):
+                    if r_u0[j] > e + 1:
+                        break
+                    if r_lab[j] == lab:
+                        a, b = _find(parent, n_runs), _find(parent, j)
+                        if a != b:
+                            parent[max(a, b)] = min(a, b)
+                n_runs += 1
+                u = e + 1
         prev0, prev1 = row0, n_runs
-    comp = np.empty((h, w) if with_comp else (0, 0), np.int32)
     ids = np.full(n_runs, -1, np.int64)
     n = 0
     first = np.empty(n_runs, np.int64)
@@ -133,14 +150,15 @@ def label_regions(img, with_comp=True):
         k = ids[r]
         v, u0, u1 = r_row[r], r_u0[r], r_u1[r]
         if with_comp:
-            comp[v, u0:u1 + 1] = k
+            for u in range(u0, u1 + 1):
+                comp[v, u] = k
         label[k] = r_lab[r]
         area[k] += u1 - u0 + 1
         bbox[k, 0] = min(bbox[k, 0], u0)
         bbox[k, 1] = min(bbox[k, 1], v)
         bbox[k, 2] = max(bbox[k, 2], u1)
         bbox[k, 3] = max(bbox[k, 3], v)
-    return comp, label, area, bbox, first[:n]
+    return label, area, bbox, first[:n]
 
 
 def parse(labels: np.ndarray, min_area: int = 100) -> EgoMap:
@@ -163,6 +181,64 @@ def parse(labels: np.ndarray, min_area: int = 100) -> EgoMap:
     _, region_label, area, bbox, _ = label_regions(np.ascontiguousarray(labels), False)
     keep, features, edge_index = _graph(region_label, area, bbox, min_area, H, W)
     return EgoMap(one_hot(features), edge_index, region_label[keep], bbox[keep])
+
+
+def parse_many(views: np.ndarray, min_area: int = 100):
+    """The EgoMaps of (n, H, W) uint8 views as flat arrays, without EgoMap objects: node
+    feature ids (N,), node boxes (N, 4), directed edges (M, 2) (all int64) and the offsets
+    ``node_ptr`` and ``edge_ptr`` (n + 1,) of each view's nodes and edges; view i's map is
+    ``parse(views[i])`` (its ``x`` the one-hot of its feature ids, its edges its
+    ``edge_index.T``)."""
+    views = np.ascontiguousarray(views)
+    if views.ndim != 3 or views.dtype != np.uint8:
+        raise ValueError(f"views must be an (n, H, W) uint8 array, got {views.dtype} "
+                         f"{views.shape}")
+    features, boxes, edges, node_ptr, edge_ptr, top = _parse_many(views, min_area)
+    if top >= N_LABELS:
+        raise ValueError(f"labels must be in 0..{N_LABELS - 1}, got {top}")
+    return {"features": features, "boxes": boxes, "edges": edges, "node_ptr": node_ptr,
+            "edge_ptr": edge_ptr}
+
+
+@njit(cache=True)
+def _parse_many(views, min_area):
+    """``parse_many``'s kernel; also returns the highest region label of the views (the
+    caller refuses labels past N_LABELS; parsing stops at the first such view)."""
+    n, H, W = views.shape
+    node_ptr = np.zeros(n + 1, np.int64)
+    edge_ptr = np.zeros(n + 1, np.int64)
+    nodes = np.empty((16 * n, 5), np.int64)        # feature id, then the box
+    edges = np.empty((64 * n, 2), np.int64)
+    top = 0
+    for i in range(n):
+        _, region_label, area, bbox, _ = label_regions(views[i], False)
+        for lab in region_label:
+            top = max(top, lab)
+        if top >= N_LABELS:
+            break
+        keep, features, pairs = _graph(region_label, area, bbox, min_area, H, W)
+        a, b = node_ptr[i], node_ptr[i] + len(keep)
+        if b > len(nodes):
+            nodes = _grown(nodes, b)
+        nodes[a:b, 0] = features
+        nodes[a:b, 1:] = bbox[keep]
+        node_ptr[i + 1] = b
+        c, d = edge_ptr[i], edge_ptr[i] + pairs.shape[1]
+        if d > len(edges):
+            edges = _grown(edges, d)
+        edges[c:d] = pairs.T
+        edge_ptr[i + 1] = d
+    nodes = nodes[:node_ptr[n]]
+    return (nodes[:, 0].copy(), nodes[:, 1:].copy(), edges[:edge_ptr[n]].copy(), node_ptr,
+            edge_ptr, top)
+
+
+@njit(cache=True)
+def _grown(rows, need):
+    """A copy of ``rows`` (2-D, rows first) with room for at least ``need`` rows."""
+    out = np.empty((max(need, 2 * len(rows)), rows.shape[1]), rows.dtype)
+    out[:len(rows)] = rows
+    return out
 
 
 @njit(cache=True)

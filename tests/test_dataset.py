@@ -68,3 +68,38 @@ def test_default_training_size_is_per_place_class():
     assert dataset.DatasetConfig("ws802", n_train=50).n_train == 50
     with pytest.raises(ValueError, match="ws800, ws801"):
         dataset.DatasetConfig("ws999")
+
+
+@pytest.mark.parametrize("name", ["ws806", "ws801"])
+def test_block_job_equals_the_per_view_path(presets, monkeypatch, name):
+    """The batch path (chunks of rendering, the noise into one array, ``parse_many``) gives
+    exactly the packed maps of a plain per-view path: render one view, noise it from its
+    block's stream, parse, ``_pack``. Blocks of 8 views rendered 3 at a time, so that blocks
+    and chunks both split the 20 poses."""
+    from egoloc.scene_graph import parse
+    from egoloc.workspace import SegmentationNoise
+    monkeypatch.setattr(dataset, "BLOCK", 8)
+    monkeypatch.setattr(dataset, "CHUNK", 3)
+    ws = presets[name]
+    poses = ws.sample_free_poses(20, np.random.default_rng(8))
+    got = dataset.block_job(name, 1.0, 5, 1, 4, poses)
+    noise, maps = SegmentationNoise(1.0), []
+    for i, pose in enumerate(poses):
+        if i % 8 == 0:
+            rng = np.random.default_rng([5, 1, 2, 4 + i // 8])
+        view, ids = ws.render_with_ids(*pose)
+        maps.append(parse(noise(view, rng, ids)))
+    want = dataset._pack(maps)
+    assert got.keys() == want.keys()
+    for key in want:
+        assert got[key].dtype == want[key].dtype, key
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert len(got["features"]) > 100 and len(got["edges"]) > 100
+
+
+def test_jobs_per_worker():
+    from egoloc.jobs import Runner
+    assert dataset._blocks_per_job(Runner(1), 10 ** 6) == 1
+    assert dataset._blocks_per_job(Runner(2), 8000) == 1
+    assert dataset._blocks_per_job(Runner(2), 80_000) == 10
+    assert dataset._blocks_per_job(Runner(2), 10 ** 6) == dataset.JOB_BLOCKS

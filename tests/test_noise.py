@@ -134,3 +134,78 @@ def test_confusions_follow_the_table():
 def test_bad_level_is_refused(level):
     with pytest.raises(ValueError, match="in 0..4"):
         SegmentationNoise(level)
+
+
+def reference_noise(noise, labels, rng, ids=None):
+    """Plain reference of ``SegmentationNoise.__call__``: the region loop in Python with
+    cv2.dilate, the fields by cv2.resize, both resamplings by cv2.remap, then the blobs."""
+    from egoloc.scene_graph import label_regions
+    from egoloc.workspace.noise import STRUCTURE
+    lv = noise.level
+    if lv == 0:
+        return labels.copy()
+    p_object, p_swap, p_miss = (min(1.0, p * lv) for p in
+                                (noise.p_object, noise.p_swap, noise.p_miss))
+    out = labels.copy()
+    comp, region_label, area, bbox, first = label_regions(labels)
+    for k in range(len(area)):
+        u, pick = rng.random(), rng.random()
+        lab = int(region_label[k])
+        x0, y0 = max(bbox[k, 0] - 2, 0), max(bbox[k, 1] - 2, 0)
+        x1, y1 = bbox[k, 2] + 3, bbox[k, 3] + 3
+        big = min(1.0, noise.big_px / area[k])
+        thin = min(bbox[k, 2] - bbox[k, 0], bbox[k, 3] - bbox[k, 1]) + 1 < noise.thin_px
+        if (area[k] < noise.small_px or thin) and u < p_miss:
+            mask = comp[y0:y1, x0:x1] == k
+            ring = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~mask
+            around = labels[y0:y1, x0:x1][ring]
+            if around.size:
+                out[y0:y1, x0:x1][mask] = np.bincount(around, minlength=10).argmax()
+            continue
+        obj = -1 if ids is None or lab in STRUCTURE else int(np.asarray(ids).ravel()[first[k]])
+        if obj >= 0 and noise._object_u[obj] < p_object * big:
+            out[y0:y1, x0:x1][comp[y0:y1, x0:x1] == k] = confused(lab, noise._object_pick[obj])
+        elif lab not in STRUCTURE and u < p_swap * big:
+            out[y0:y1, x0:x1][comp[y0:y1, x0:x1] == k] = confused(lab, pick)
+    h, w = out.shape
+    grid_u, grid_v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    fields = []
+    for _ in range(2):
+        coarse = rng.normal(0.0, noise.warp_px * lv, size=(h // noise.warp_cell_px + 2,
+                                                           w // noise.warp_cell_px + 2))
+        field = cv2.resize(coarse.astype(np.float32), (w // 4, h // 4),
+                           interpolation=cv2.INTER_CUBIC)
+        field += rng.normal(0.0, noise.jitter_px * lv, size=(h // 4, w // 4)).astype(np.float32)
+        fields.append(cv2.resize(field, (w, h), interpolation=cv2.INTER_LINEAR))
+    s = noise.structure_scale
+    strong = cv2.remap(out, grid_u + fields[0], grid_v + fields[1], cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_REFLECT)
+    weak = cv2.remap(out, grid_u + s * fields[0], grid_v + s * fields[1], cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_REFLECT)
+    out = np.where((strong <= 2) & (weak <= 2), weak, strong)
+    for _ in range(rng.poisson(noise.n_blobs * lv)):
+        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        axes = (int(rng.integers(6, 30)), int(rng.integers(6, 30)))
+        under = int(out[centre[1], centre[0]])
+        cv2.ellipse(out, centre, axes, float(rng.uniform(0, 180)), 0, 360,
+                    confused(under, rng.random()), -1)
+    return out
+
+
+@pytest.mark.parametrize("level, params", [(1.0, {}), (0.4, {}), (4.0, {}),
+                                           (1.0, {"p_swap": 0.5, "n_blobs": 4.0})])
+def test_noise_equals_the_plain_opencv_reference(views_and_ids, level, params):
+    """Exactly the reference's labels, and the generator left in the same state: on views of
+    two presets with and without box ids (level 4 displaces past the view's size), and on
+    crops whose sides are not multiples of 4 (fields resized by OpenCV)."""
+    noise = SegmentationNoise(level, seed=3, **params)
+    for name in ("ws801", "ws808"):
+        views, ids = views_and_ids[name]
+        for i in range(12):
+            crop = (slice(None), slice(None)) if i < 8 else (slice(3, 250), slice(0, 246))
+            view, box_ids = np.ascontiguousarray(views[i][crop]), ids[i][crop]
+            given = box_ids if i % 2 else None
+            fast, slow = np.random.default_rng([i, 7]), np.random.default_rng([i, 7])
+            np.testing.assert_array_equal(noise(view, fast, given),
+                                          reference_noise(noise, view, slow, given))
+            assert fast.random() == slow.random()

@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from egoloc.scene_graph import N_FEATURES, EgoMap, parse
+from egoloc.scene_graph import N_FEATURES, EgoMap, label_regions, parse, parse_many
 
 
 def hand_drawn():
@@ -99,3 +99,75 @@ def test_from_features():
     m = EgoMap.from_features([5, 30, 269], [(0, 1), (1, 2)])
     assert m.node_labels.tolist() == [0, 1, 9]
     assert m.edge_index.tolist() == [[0, 1, 1, 2], [1, 2, 0, 1]]
+
+
+def flood_fill_regions(img):
+    """Plain reference of ``label_regions``: a breadth-first fill from each unlabelled pixel
+    in raster order, 8-connected."""
+    from collections import deque
+    h, w = img.shape
+    comp = np.full((h, w), -1, np.int32)
+    label, area, bbox, first = [], [], [], []
+    for v in range(h):
+        for u in range(w):
+            if comp[v, u] >= 0:
+                continue
+            k = len(label)
+            comp[v, u] = k
+            todo, box, n = deque([(v, u)]), [u, v, u, v], 0
+            while todo:
+                y, x = todo.popleft()
+                n += 1
+                box = [min(box[0], x), min(box[1], y), max(box[2], x), max(box[3], y)]
+                for yy in range(max(y - 1, 0), min(y + 2, h)):
+                    for xx in range(max(x - 1, 0), min(x + 2, w)):
+                        if comp[yy, xx] < 0 and img[yy, xx] == img[v, u]:
+                            comp[yy, xx] = k
+                            todo.append((yy, xx))
+            label.append(img[v, u])
+            area.append(n)
+            bbox.append(box)
+            first.append(v * w + u)
+    return comp, np.array(label), np.array(area), np.array(bbox).reshape(-1, 4), np.array(first)
+
+
+@pytest.mark.parametrize("shape, n_labels", [((1, 1), 2), ((7, 13), 3), ((9, 17), 2),
+                                             ((40, 67), 4), ((64, 64), 10), ((1, 70), 3),
+                                             ((70, 1), 3)])
+def test_label_regions_equal_a_flood_fill(shape, n_labels):
+    """Widths that are and are not multiples of the 8 pixels the run scan reads at a time."""
+    rng = np.random.default_rng(sum(shape))
+    img = rng.integers(0, n_labels, shape).astype(np.uint8)
+    if shape[0] > 8 and shape[1] > 8:          # blocky too: long runs, few regions
+        img = cv2.resize(img[::4, ::4], shape[::-1], interpolation=cv2.INTER_NEAREST)
+    got, want = label_regions(img), flood_fill_regions(img)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(label_regions(img, False)[1:], want[1:]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_parse_many_equals_parse_of_each_view(ws801):
+    from egoloc.workspace import SegmentationNoise
+    poses = ws801.sample_free_poses(12, np.random.default_rng(4))
+    views, ids = ws801.render_many(poses, True)
+    rng = np.random.default_rng(5)
+    views = np.stack([v if i % 3 == 0 else SegmentationNoise()(v, rng, b)
+                      for i, (v, b) in enumerate(zip(views, ids))])
+    views[5] = 0                                # one region only: no edges
+    flat = parse_many(views)
+    for i, v in enumerate(views):
+        m = parse(v)
+        a, b = flat["node_ptr"][i:i + 2]
+        c, d = flat["edge_ptr"][i:i + 2]
+        np.testing.assert_array_equal(flat["features"][a:b], np.argmax(m.x, axis=1))
+        np.testing.assert_array_equal(flat["boxes"][a:b], m.boxes)
+        np.testing.assert_array_equal(flat["edges"][c:d], m.edge_index.T)
+    assert flat["node_ptr"][-1] == len(flat["features"])
+    assert flat["edge_ptr"][-1] == len(flat["edges"])
+    empty = parse_many(views[:0])
+    assert empty["features"].shape == (0,) and empty["edges"].shape == (0, 2)
+    assert empty["node_ptr"].tolist() == [0] == empty["edge_ptr"].tolist()
+    views[7, 3, 3] = 10
+    with pytest.raises(ValueError, match=r"0\.\.9, got 10"):
+        parse_many(views)

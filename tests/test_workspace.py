@@ -177,3 +177,24 @@ def test_camera_refuses_odd_or_empty_images(width, height):
     from egoloc.workspace import Camera
     with pytest.raises(ValueError, match="even height"):
         Camera(width, height)
+
+
+def test_render_paths_agree(ws801):
+    """render, render_with_ids and render_many (ids written by column, returned transposed)
+    give exactly render_view's row-major labels and ids."""
+    from egoloc.workspace.render import render_view
+    cam = ws801.camera
+    poses = ws801.sample_free_poses(6, np.random.default_rng(12))
+    views, ids = ws801.render_many(poses, True)
+    for pose, view, box_ids in zip(poses, views, ids):
+        labels = np.empty((cam.height, cam.width), np.uint8)
+        want_ids = np.empty((cam.height, cam.width), np.int32)
+        render_view(ws801.boxes, *pose, cam.width, cam.height, cam.focal, cam.eye_z, 0.0,
+                    2.5, labels, want_ids, np.empty((1, 1), np.float32), False)
+        np.testing.assert_array_equal(view, labels)
+        np.testing.assert_array_equal(box_ids, want_ids)
+        one, one_ids = ws801.render_with_ids(*pose)
+        np.testing.assert_array_equal(one, labels)
+        np.testing.assert_array_equal(one_ids, want_ids)
+        np.testing.assert_array_equal(ws801.render(*pose), labels)
+    assert ids.shape == views.shape and ids.dtype == np.int32

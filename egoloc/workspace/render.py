@@ -82,13 +82,11 @@ def _view_boxes(boxes, x, y, c, s, half_fov_tan):
 
 
 @njit(cache=True)
-def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
-                labels, ids, depth, want_depth):
-    """Render one view into ``labels`` (H, W) uint8, ``ids`` (H, W) int32 (index of the box
-    seen, -1 for none) and, when ``want_depth``, ``depth`` (H, W) float32 (metres along the
-    ray). A box reaching from <= occ_z0 to >= occ_z1 hides
-    everything behind it. Pixels no box covers get label 255 (a workspace that is not
-    closed)."""
+def _cast(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1, label_cols,
+          id_cols, depth_cols, want_depth):
+    """The ray caster: one view, column by column, into ``label_cols`` (W, H) uint8,
+    ``id_cols`` (W, H) int32 and, when ``want_depth``, ``depth_cols`` (W, H) float32 (see
+    ``render_view``)."""
     c, s = np.cos(theta), np.sin(theta)
     vis = _view_boxes(boxes, x, y, c, s, (width / 2) / focal)
     n = vis.shape[0]
@@ -118,8 +116,6 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
     lab_of = np.empty(n, np.uint8)
     id_of = np.empty(n, np.int32)
     zbuf = np.empty(height)
-    colour = np.empty(height, np.uint8)
-    hit = np.empty(height, np.int32)
     inv_slope = np.empty(height)
     centre = height / 2 - 0.5          # row whose centre would look straight ahead
     inv_row = np.empty(height)         # 1 / (centre - v): never 0, centre is a half row
@@ -179,6 +175,7 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
         while m > 0 and t_in[m - 1] > nearest_occ:
             m -= 1
         # paint boxes front to back over the rows each can cover; depth test per row
+        colour, hit = label_cols[u], id_cols[u]
         for v in range(height):
             zbuf[v] = np.inf
             colour[v] = 255
@@ -192,38 +189,78 @@ def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
             v1 = min(height - 1, int(np.ceil(centre - max(s_min, -1e9) * h)) + 1)
             lab, box = lab_of[k], id_of[k]
             mid = min(max(int(centre) + 1, v0), v1 + 1)   # rows < mid look up
-            for v in range(v0, mid):
+            for v in range(np.uint64(v0), np.uint64(mid)):      # unsigned: no wraparound
                 enter = max(a, lo_z * inv_slope[v])
                 if enter <= min(b_out, hi_z * inv_slope[v]) and enter < zbuf[v]:
                     zbuf[v] = enter
                     colour[v] = lab
                     hit[v] = box
-            for v in range(mid, v1 + 1):
+            for v in range(np.uint64(mid), np.uint64(v1 + 1)):
                 enter = max(a, hi_z * inv_slope[v])
                 if enter <= min(b_out, lo_z * inv_slope[v]) and enter < zbuf[v]:
                     zbuf[v] = enter
                     colour[v] = lab
                     hit[v] = box
-        for v in range(height):
-            labels[v, u] = colour[v]
-            ids[v, u] = hit[v]
         if want_depth:
             for v in range(height):
                 slope = (centre - v) / h
-                depth[v, u] = zbuf[v] * np.sqrt(1.0 + slope * slope)
+                depth_cols[u, v] = zbuf[v] * np.sqrt(1.0 + slope * slope)
 
 
-@njit(parallel=True)
-def render_views(boxes, poses, width, height, focal, eye_z, occ_z0, occ_z1):
-    """Render many views in parallel: labels (n, H, W) uint8 and box ids (n, H, W) int32."""
-    n = poses.shape[0]
-    labels = np.empty((n, height, width), np.uint8)
-    ids = np.empty((n, height, width), np.int32)
-    no_depth = np.empty((1, 1), np.float32)
-    for i in prange(n):
-        render_view(boxes, poses[i, 0], poses[i, 1], poses[i, 2], width, height, focal,
-                    eye_z, occ_z0, occ_z1, labels[i], ids[i], no_depth, False)
-    return labels, ids
+@njit(cache=True)
+def _rows(cols, out):
+    """out[v, u] = cols[u, v]: a view's rows from its columns, eight columns at a time."""
+    width, height = cols.shape
+    for u0 in range(0, width, 8):
+        u1 = min(u0 + 8, width)
+        if u1 - u0 == 8:
+            for v in range(height):
+                for k in range(8):
+                    out[v, u0 + k] = cols[u0 + k, v]
+        else:
+            for v in range(height):
+                for u in range(u0, u1):
+                    out[v, u] = cols[u, v]
+
+
+@njit(cache=True)
+def render_view(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1,
+                labels, ids, depth, want_depth):
+    """Render one view into ``labels`` (H, W) uint8, ``ids`` (H, W) int32 (index of the box
+    seen, -1 for none) and, when ``want_depth``, ``depth`` (H, W) float32 (metres along the
+    ray). A box reaching from <= occ_z0 to >= occ_z1 hides
+    everything behind it. Pixels no box covers get label 255 (a workspace that is not
+    closed)."""
+    label_cols = np.empty((width, height), np.uint8)
+    id_cols = np.empty((width, height), np.int32)
+    depth_cols = np.empty((width if want_depth else 0, height), np.float32)
+    _cast(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1, label_cols,
+          id_cols, depth_cols, want_depth)
+    _rows(label_cols, labels)
+    _rows(id_cols, ids)
+    if want_depth:
+        _rows(depth_cols, depth)
+
+
+@njit(cache=True)
+def render_labels(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1, labels,
+                  id_cols):
+    """``render_view`` without depth, the box ids left by column: ``labels`` (H, W) uint8 and
+    ``id_cols`` (W, H) int32, the ids transposed (the noise reads a few of them; turning them
+    around would cost more than the rest of the output)."""
+    label_cols = np.empty((width, height), np.uint8)
+    _cast(boxes, x, y, theta, width, height, focal, eye_z, occ_z0, occ_z1, label_cols,
+          id_cols, np.empty((0, 0), np.float32), False)
+    _rows(label_cols, labels)
+
+
+@njit(parallel=True, cache=True)
+def render_views(boxes, poses, width, height, focal, eye_z, occ_z0, occ_z1, labels, id_cols):
+    """``render_labels`` of many views in parallel: labels (n, H, W) uint8, box ids by column
+    (n, W, H) int32."""
+    for i in prange(poses.shape[0]):
+        render_labels(boxes, poses[i, 0], poses[i, 1], poses[i, 2], width, height, focal,
+                      eye_z, occ_z0, occ_z1, labels[i], id_cols[i])
 
 
 def colorize(labels):

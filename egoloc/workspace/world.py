@@ -6,7 +6,7 @@ import numpy as np
 from egoloc.workspace.layout import CEILING_Z, FLOOR, CEIL
 from egoloc.workspace.motion import (FLAT_M, ROBOT_HEIGHT, ROBOT_RADIUS, MotionNoise,
                                      clearance_table, free_raster, free_run, wrap_angle)
-from egoloc.workspace.render import Camera, render_view, render_views, shade
+from egoloc.workspace.render import Camera, render_labels, render_view, render_views, shade
 
 RASTER_M = 0.05   # m, resolution of the free-space raster
 # Bump when the apartments, the renderer, the noise model or the free space change what a pose
@@ -97,35 +97,40 @@ class Workspace(FreeSpace):
             have += int(ok.sum())
         return np.vstack(parts)[:n] if parts else np.empty((0, 3))
 
-    def _render(self, x, y, theta, want_depth):
-        cam = self.camera
-        labels = np.empty((cam.height, cam.width), np.uint8)
-        ids = np.empty((cam.height, cam.width), np.int32)
-        depth = np.empty((cam.height, cam.width) if want_depth else (1, 1), np.float32)
-        render_view(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
-                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, ids, depth,
-                    want_depth)
-        return labels, ids, depth
-
     def render(self, x, y, theta):
         """Clean semantic view (H, W) uint8 of the pose; theta in radians."""
-        return self._render(x, y, theta, False)[0]
+        return self.render_with_ids(x, y, theta)[0]
 
     def render_with_ids(self, x, y, theta):
-        """Clean labels (H, W) uint8 and the index of the box seen at each pixel (int32)."""
-        return self._render(x, y, theta, False)[:2]
+        """Clean labels (H, W) uint8 and the index of the box seen at each pixel (int32; a
+        transposed view of the ids as the renderer writes them, by column)."""
+        cam = self.camera
+        labels = np.empty((cam.height, cam.width), np.uint8)
+        id_cols = np.empty((cam.width, cam.height), np.int32)
+        render_labels(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
+                      cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, id_cols)
+        return labels, id_cols.T
 
     def render_many(self, poses, with_ids=False):
-        """Clean views (n, H, W) uint8 of (n, 3) poses rendered in parallel (and box ids)."""
+        """Clean views (n, H, W) uint8 of (n, 3) poses rendered in parallel (and box ids, as
+        ``render_with_ids``)."""
         cam = self.camera
         poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(-1, 3)
-        labels, ids = render_views(self.boxes, poses, cam.width, cam.height, cam.focal,
-                                   cam.eye_z, self._occ_z[0], self._occ_z[1])
-        return (labels, ids) if with_ids else labels
+        labels = np.empty((len(poses), cam.height, cam.width), np.uint8)
+        id_cols = np.empty((len(poses), cam.width, cam.height), np.int32)
+        render_views(self.boxes, poses, cam.width, cam.height, cam.focal, cam.eye_z,
+                     self._occ_z[0], self._occ_z[1], labels, id_cols)
+        return (labels, id_cols.transpose(0, 2, 1)) if with_ids else labels
 
     def render_rgb(self, x, y, theta):
         """Picture for people (H, W, 3) uint8: label colours shaded by distance."""
-        labels, _, depth = self._render(x, y, theta, True)
+        cam = self.camera
+        labels = np.empty((cam.height, cam.width), np.uint8)
+        ids = np.empty((cam.height, cam.width), np.int32)
+        depth = np.empty((cam.height, cam.width), np.float32)
+        render_view(self.boxes, float(x), float(y), float(theta), cam.width, cam.height,
+                    cam.focal, cam.eye_z, self._occ_z[0], self._occ_z[1], labels, ids, depth,
+                    True)
         return shade(labels, depth)
 
     def step(self, pose, action, rng=None):
