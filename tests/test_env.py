@@ -96,3 +96,20 @@ def test_planner_through_the_env_replays_the_direct_path(robot, policy):
         assert info["top1"] == direct.cycles[-1].top1 and reward == direct.reward
         assert info["position_error_m"] >= 0 and 0 <= info["heading_error_deg"] <= 180
     robot.planner = None
+
+
+def test_a_vectorised_env_trains_stable_baselines3s_ppo_a_few_steps(robot):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    def one_env():                       # each copy its own filter: robots hold state
+        own = Robot(robot.ws, robot.places, robot.classifier,
+                    RRPF(robot.ws, robot.places, 1000, seed=0), None, SegmentationNoise(),
+                    TABLE1_ACTIONS, 4)
+        return egoloc_env.ActiveLocalizationEnv(robot=own, obs_dtype=np.float32)
+    venv = make_vec_env(one_env, n_envs=2, seed=0)
+    obs = venv.reset()
+    assert obs.shape == (2, robot.places.n_classes) and obs.dtype == np.float32
+    model = PPO("MlpPolicy", venv, n_steps=12, batch_size=12, n_epochs=1, seed=0)
+    model.learn(24)
+    actions, _ = model.predict(obs, deterministic=True)
+    assert actions.shape == (2,) and all(0 <= a < 9 for a in actions)
