@@ -1,16 +1,20 @@
 """Semantic-histogram baseline (Guo et al. 2021, as the paper's §4 adapts it).
 
 A map's descriptor counts every 2-hop walk node -> child -> grandchild by its label triple
-(D^3 = 1000 bins, the grandchild may be the node itself), L2-normalised. A view scores each
-class by its best cosine similarity to that class's training views.
+(D^3 = 1000 bins, the grandchild may be the node itself), L2-normalised. Two classifiers read
+it (docs/design/classifiers.md):
 
-The scores are exact, found by branch and bound over each class's distinct training
-descriptors u: with P the leading principal directions of the training set, q . u =
-P'q . P'u + q_perp . u_perp <= P'q . P'u + |q_perp| |u_perp|. The bound over the first NEAR
-directions is computed for every descriptor (one pass over a (NEAR, pairs) array); a
-descriptor whose bound reaches its class's best so far gets the bound over N_COMPONENTS
-directions, and only one whose second bound still does is read in full
-(docs/design/speed-histogram.md).
+- ``logistic`` (the default, the strongest on validation views): multinomial logistic
+  regression over the Hellinger features (square roots of the L1-normalised counts); a view's
+  scores are its logits.
+- ``nearest``: per class, the best cosine similarity of the view to the class's training
+  views (1-NN). Its scores are exact, found by branch and bound over each class's distinct
+  training descriptors u. With P the leading principal directions of the training set,
+  q . u = P'q . P'u + q_perp . u_perp <= P'q . P'u + |q_perp| |u_perp|. The bound over the
+  first NEAR directions is computed for every descriptor (one pass over a (NEAR, pairs)
+  array). A descriptor whose bound reaches its class's best so far gets the bound over
+  N_COMPONENTS directions, and only one whose second bound still does is read in full
+  (docs/design/speed-histogram.md).
 """
 import numpy as np
 import scipy.sparse
@@ -19,7 +23,7 @@ from numba import njit
 from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_LABELS, EgoMap
 
-FORMAT_VERSION = 2   # 2: a checksummed egoloc.fileio artifact
+FORMAT_VERSION = 3   # 2: a checksummed egoloc.fileio artifact; 3: method, C, logistic weights
 KIND = "classifier/histogram"
 N_BINS = N_LABELS ** 3
 NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
@@ -27,6 +31,9 @@ NEAR = 32           # principal directions of the first bound
 N_COMPONENTS = 96   # principal directions of the second bound
 MARGIN = 1e-4       # slack of the bounds for their float32 rounding (at most ~1e-5)
 BASIS_SAMPLE = 8192 # descriptors, evenly spaced, whose Gram matrix gives P
+METHODS = ("logistic", "nearest")
+FIT_EPOCHS = 20     # SAGA epochs of the logistic regression (docs/design/classifiers.md)
+UNSEEN = -1e9       # intercept of a class without training views: below any logit
 
 
 @njit(cache=True)
@@ -60,16 +67,22 @@ def _descriptors(maps) -> np.ndarray:
     return np.stack([descriptor(m) for m in maps]) if maps else np.zeros((0, N_BINS), np.float32)
 
 
+def _distinct_pairs(desc, y):
+    """The distinct (class, descriptor) pairs of a training set, in class order: for each, a
+    training view that has it, its class, and its number of training views."""
+    rows = np.ascontiguousarray(desc).view(np.dtype((np.void, 4 * N_BINS))).ravel()
+    _, first, which = np.unique(rows, return_index=True, return_inverse=True)
+    n_distinct = max(len(first), 1)
+    pairs, count = np.unique(y * n_distinct + which.ravel(), return_counts=True)
+    return first[pairs % n_distinct], pairs // n_distinct, count
+
+
 def _pairs(desc, y, n_classes):
     """The distinct (class, descriptor) pairs of a training set, in class order: class_ptr
     (K + 1,) (class c's pairs: class_ptr[c]:class_ptr[c + 1]) and their descriptors as CSR
     rows (ptr, bins uint16, vals float32)."""
-    rows = np.ascontiguousarray(desc).view(np.dtype((np.void, 4 * N_BINS))).ravel()
-    _, first, which = np.unique(rows, return_index=True, return_inverse=True)
-    n_distinct = max(len(first), 1)
-    pairs = np.unique(y * n_distinct + which.ravel())
-    source = first[pairs % n_distinct]          # a training view of each pair
-    class_ptr = np.searchsorted(pairs // n_distinct, np.arange(n_classes + 1))
+    source, classes, _ = _distinct_pairs(desc, y)
+    class_ptr = np.searchsorted(classes, np.arange(n_classes + 1))
     row_of, bin_of = np.nonzero(desc)
     row_ptr = np.searchsorted(row_of, np.arange(len(desc) + 1))
     length = np.diff(row_ptr)[source]
@@ -196,24 +209,80 @@ def _best_per_class(desc, basis, near, far, res_near, res_all, class_ptr, ptr, b
     return kept
 
 
-class HistogramClassifier:
-    """Nearest-neighbour place classifier over semantic histograms (cosine similarity)."""
+def _logistic(desc, y, n_classes, c):
+    """(coef (K, 1000), intercept (K,)) of scikit-learn's multinomial logistic regression on
+    the Hellinger features of training descriptors desc, each distinct (descriptor, class)
+    once with its count as weight (the same objective), fit by FIT_EPOCHS epochs of SAGA
+    (seeded; a budget, not convergence); classes without training views get weights 0 and
+    intercept UNSEEN."""
+    import warnings
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.linear_model import LogisticRegression
+    coef, intercept = np.zeros((n_classes, N_BINS), np.float32), np.full(n_classes, UNSEEN)
+    if len(np.unique(y)) < 2:      # nothing to tell apart: the seen class, or none, ranks first
+        intercept[np.unique(y)] = 0.0
+        return coef, intercept
+    source, classes, count = _distinct_pairs(desc, y)
+    model = LogisticRegression(C=c, solver="saga", max_iter=FIT_EPOCHS, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(scipy.sparse.csr_matrix(hellinger(desc[source])), classes,
+                  sample_weight=count)
+    if len(model.classes_) == 2:    # scikit-learn's binary model: one row, for classes_[1]
+        coef[model.classes_[1]], intercept[model.classes_[1]] = model.coef_[0], model.intercept_[0]
+        intercept[model.classes_[0]] = 0.0
+    else:
+        coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
+    return coef, intercept
 
-    def __init__(self, n_classes: int):
-        self.n_classes = n_classes
+
+def hellinger(desc) -> np.ndarray:
+    """(n, 1000) float32 square roots of the L1-normalised descriptors (unit L2 norm; their
+    dot product is the Bhattacharyya coefficient of the walk distributions)."""
+    total = desc.sum(axis=1, keepdims=True)
+    return np.sqrt(desc / np.where(total > 0, total, 1.0)).astype(np.float32)
+
+
+class HistogramClassifier:
+    """Place classifier over semantic histograms. ``method="nearest"`` (the default, Table 1's
+    histogram until its rerun): per class, the best cosine similarity of the view to the
+    class's training descriptors (1-NN, exact and fast: ``_best_per_class``).
+    ``method="logistic"`` (the strongest on validation views, docs/design/classifiers.md):
+    multinomial logistic regression over the Hellinger features (``hellinger``) with inverse
+    regularisation ``C``; a view's scores are its logits.
+
+    Either way an empty view (no 2-hop walk) scores every class 0, and a class without
+    training views scores below every class with some."""
+
+    def __init__(self, n_classes: int, method: str = "nearest", C: float = 100.0):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        self.n_classes, self.method, self.C = n_classes, method, float(C)
 
     def fit(self, maps: list[EgoMap], y: np.ndarray) -> "HistogramClassifier":
-        """Store the training descriptors (train_desc_, (n, 1000) float32) and labels."""
+        """Learn from maps and their class ids y."""
         y = np.asarray(y, np.int64)
         if len(maps) != len(y):
             raise ValueError(f"{len(maps)} maps but {len(y)} labels")
         if len(y) and (y.min() < 0 or y.max() >= self.n_classes):
             raise ValueError(f"labels must be in 0..{self.n_classes - 1}")
-        return self._set(_descriptors(maps), y)
+        desc = _descriptors(maps)
+        return self._set(desc, y) if self.method == "nearest" else self._set_linear(
+            *_logistic(desc, y, self.n_classes, self.C))
+
+    def _set_linear(self, coef, intercept):
+        """Keep the logistic model: coef_ (K, 1000) float32 and intercept_ (K,) float64."""
+        coef, intercept = np.asarray(coef, np.float32), np.asarray(intercept, np.float64)
+        if coef.shape != (self.n_classes, N_BINS) or intercept.shape != (self.n_classes,):
+            raise ValueError(f"a logistic model is ({self.n_classes}, {N_BINS}) weights and "
+                             f"{self.n_classes} intercepts")
+        self.coef_, self.intercept_ = coef, intercept
+        return self
 
     def _set(self, desc, y):
-        """Keep the training set and index it (``_best_per_class``): the (class, descriptor)
-        pairs, the basis P, the pairs' projections and their norms off P."""
+        """Keep the 1-NN training set (train_desc_ (n, 1000) float32, train_y_) and index it
+        (``_best_per_class``): the (class, descriptor) pairs, the basis P, the pairs'
+        projections and their norms off P."""
         desc, y = np.asarray(desc, np.float32), np.asarray(y, np.int64)
         if desc.ndim != 2 or desc.shape[1] != N_BINS or y.shape != (len(desc),) or (
                 len(y) and (y.min() < 0 or y.max() >= self.n_classes)):
@@ -233,8 +302,7 @@ class HistogramClassifier:
         return self
 
     def scores(self, emap: EgoMap) -> np.ndarray:
-        """(K,) float64: per class, the best cosine similarity to its training views; an
-        empty view (no 2-hop walk) scores every class 0."""
+        """(K,) float64 scores of one map (logits, or best cosines for ``nearest``)."""
         return self._scores(descriptor(emap)[None])[0]
 
     def scores_batch(self, maps: list[EgoMap]) -> np.ndarray:
@@ -242,17 +310,27 @@ class HistogramClassifier:
         return self._scores(_descriptors(maps))
 
     def _scores(self, desc):
-        out = np.empty((len(desc), self.n_classes))
-        _best_per_class(desc, self._basis, self._near, self._far, self._res_near,
-                        self._res_all, self._class_ptr, self._ptr, self._bins, self._vals, out)
+        if self.method == "nearest":
+            out = np.empty((len(desc), self.n_classes))
+            _best_per_class(desc, self._basis, self._near, self._far, self._res_near,
+                            self._res_all, self._class_ptr, self._ptr, self._bins, self._vals,
+                            out)
+            return out
+        x = hellinger(desc)
+        live = np.flatnonzero(x.any(axis=0))        # the bins these views use
+        out = (x[:, live] @ self.coef_[:, live].T).astype(np.float64) + self.intercept_
+        out[~x.any(axis=1)] = 0.0
         return out
 
     def save(self, path, provenance=None) -> str:
-        """Write the training set as a checksummed artifact (egoloc.fileio) with
-        ``provenance``; returns its checksum."""
+        """Write the model (logistic: coef, intercept; nearest: the training descriptors and
+        labels) as a checksummed artifact (egoloc.fileio) with ``provenance``; returns its
+        checksum."""
+        arrays = ({"coef": self.coef_, "intercept": self.intercept_} if self.method == "logistic"
+                  else {"train_desc": self.train_desc_, "train_y": self.train_y_})
         return write_npz(path, KIND, FORMAT_VERSION,
-                         {"n_classes": self.n_classes, **(provenance or {})},
-                         {"train_desc": self.train_desc_, "train_y": self.train_y_})
+                         {"n_classes": self.n_classes, "method": self.method, "C": self.C,
+                          **(provenance or {})}, arrays)
 
     @classmethod
     def load(cls, path, expect=None, rebuild="egoloc train") -> "HistogramClassifier":
@@ -260,8 +338,12 @@ class HistogramClassifier:
         remedy = f"rebuild it with `{rebuild}`"
         arrays, meta = read_npz(path, KIND, FORMAT_VERSION, remedy, expect)
         try:
-            clf = cls(int(meta["config"]["n_classes"]))._set(arrays["train_desc"],
-                                                             arrays["train_y"])
+            config = meta["config"]
+            clf = cls(int(config["n_classes"]), config["method"], float(config["C"]))
+            if clf.method == "logistic":
+                clf._set_linear(arrays["coef"], arrays["intercept"])
+            else:
+                clf._set(arrays["train_desc"], arrays["train_y"])
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise ArtifactError(f"{path} holds an inconsistent histogram model ({e}); "
                                 f"{remedy}") from None

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from egoloc.histogram import HistogramClassifier, descriptor
+from egoloc.histogram import METHODS, UNSEEN, HistogramClassifier, descriptor, hellinger
 from egoloc.scene_graph import EgoMap, parse
 
 
@@ -47,7 +47,7 @@ def test_scores_best_cosine_per_class():
     a = label_map([1, 2, 3], [(0, 1), (1, 2)])
     b = label_map([3, 5, 3], [(0, 1), (1, 2)])
     c = label_map([1, 2], [(0, 1)])          # walks (1,2,1) and (2,1,2)
-    clf = HistogramClassifier(4).fit([a, b, c], [2, 0, 2])
+    clf = HistogramClassifier(4, "nearest").fit([a, b, c], [2, 0, 2])
     s = clf.scores(c)
     # cos(c, a) = 2 / (sqrt 2 sqrt 6) = 1/sqrt 3; cos(c, c) = 1; cos(c, b) = 0; class 1, 3 empty
     np.testing.assert_allclose(s, [0.0, -1.0, 1.0, -1.0], atol=1e-6)
@@ -56,37 +56,44 @@ def test_scores_best_cosine_per_class():
     np.testing.assert_allclose(clf.scores_batch([a, b, c]),
                                np.stack([clf.scores(m) for m in (a, b, c)]))
     assert clf.train_desc_.shape == (3, 1000) and clf.train_y_.tolist() == [2, 0, 2]
-    np.testing.assert_allclose(HistogramClassifier(4).fit([a], [1]).scores(c)[1], 1 / np.sqrt(3),
-                               atol=1e-6)
+    lone = HistogramClassifier(4, "nearest").fit([a], [1])
+    np.testing.assert_allclose(lone.scores(c)[1], 1 / np.sqrt(3), atol=1e-6)
 
 
-def test_empty_map_and_lone_node_rank_uniformly():
+@pytest.mark.parametrize("method", METHODS)
+def test_empty_map_and_lone_node_rank_uniformly(method):
     a = label_map([1, 2, 3], [(0, 1), (1, 2)])
-    clf = HistogramClassifier(3).fit([a], [1])
+    b = label_map([3, 5, 3], [(0, 1), (1, 2)])
+    clf = HistogramClassifier(3, method).fit([a, b], [1, 2])
     empty = parse(np.zeros((16, 16), np.uint8))   # one 256-px wall region, no edges
     assert empty.n_nodes == 1 and not descriptor(empty).any()
     for m in (empty, label_map([], [])):
         assert clf.scores(m).tolist() == [0.0, 0.0, 0.0]
+        assert clf.scores_batch([a, m])[1].tolist() == [0.0, 0.0, 0.0]
 
 
-def test_save_load_round_trip(tmp_path):
+@pytest.mark.parametrize("method", METHODS)
+def test_save_load_round_trip(tmp_path, method):
     a = label_map([1, 2, 3], [(0, 1), (1, 2)])
     b = label_map([3, 5, 3], [(0, 1), (1, 2)])
-    clf = HistogramClassifier(3).fit([a, b], [2, 0])
+    clf = HistogramClassifier(3, method, C=7.0).fit([a, b], [2, 0])
     clf.save(tmp_path / "hist.npz")
     back = HistogramClassifier.load(tmp_path / "hist.npz")
-    assert back.n_classes == 3
+    assert (back.n_classes, back.method, back.C) == (3, method, 7.0)
     np.testing.assert_array_equal(back.scores_batch([a, b]), clf.scores_batch([a, b]))
 
 
-def test_rejects_bad_labels():
+def test_rejects_bad_labels_and_methods():
     with pytest.raises(ValueError, match="0..2"):
         HistogramClassifier(3).fit([label_map([1], [])], [3])
+    with pytest.raises(ValueError, match="logistic, nearest"):
+        HistogramClassifier(3, "knn")
 
 
-def test_learns_synthetic_places(synthetic_places):
+@pytest.mark.parametrize("method", METHODS)
+def test_learns_synthetic_places(synthetic_places, method):
     maps, y = synthetic_places
-    clf = HistogramClassifier(6).fit(maps[:200], y[:200])
+    clf = HistogramClassifier(6, method).fit(maps[:200], y[:200])
     acc = np.mean(clf.scores_batch(maps[200:]).argmax(axis=1) == y[200:])
     assert acc > 0.8, acc  # chance is 1/6
 
@@ -98,7 +105,7 @@ def test_sparse_single_view_path_equals_dense_batch():
         n = int(rng.integers(1, 8))
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.4]
         maps.append(label_map(rng.integers(0, 10, n).tolist(), pairs))
-    clf = HistogramClassifier(20).fit(maps[:200], rng.integers(0, 20, 200))
+    clf = HistogramClassifier(20, "nearest").fit(maps[:200], rng.integers(0, 20, 200))
     single = np.stack([clf.scores(m) for m in maps[200:]])
     np.testing.assert_allclose(single, clf.scores_batch(maps[200:]), atol=1e-6)
 
@@ -124,26 +131,33 @@ def assert_same_scores(got, ref, tol=1e-6):
                           (ref[:, :, None] > ref[:, None, :])[apart])
 
 
-@pytest.fixture(scope="module")
-def perceived_ws806(presets, perceived_histogram):
-    """A histogram classifier of ws806 fit on 3,000 perceived views (about 9 per class, so
-    that most descriptors are pruned), 300 other perceived views and their places."""
-    from egoloc.places import GridPlaces
+def perceived(ws, n, seed):
+    """n perceived views of ws at random free poses (seed), with the default noise."""
     from egoloc.workspace import SegmentationNoise
-    ws = presets["ws806"]
-    places, clf = perceived_histogram(ws, 3000)
-    poses = ws.sample_free_poses(300, np.random.default_rng(5))
+    poses = ws.sample_free_poses(n, np.random.default_rng(seed))
     views, ids = ws.render_many(poses, True)
-    noise, rng = SegmentationNoise(), np.random.default_rng(6)
-    return clf, [parse(noise(v, rng, i)) for v, i in zip(views, ids)], places
+    noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
+    return [parse(noise(v, rng, i)) for v, i in zip(views, ids)], poses
+
+
+@pytest.fixture(scope="module")
+def perceived_ws806(presets):
+    """A 1-NN histogram classifier of ws806 fit on 3,000 perceived views (about 9 per class,
+    so that most descriptors are pruned), and 300 other perceived views."""
+    from egoloc.places import GridPlaces
+    ws = presets["ws806"]
+    places = GridPlaces(ws)
+    maps, poses = perceived(ws, 3000, 0)
+    clf = HistogramClassifier(places.n_classes, "nearest").fit(maps, places.classify(poses))
+    return clf, perceived(ws, 300, 5)[0]
 
 
 def test_scores_equal_dense_cosine_on_real_maps(perceived_ws806):
-    clf, queries, _ = perceived_ws806
+    clf, queries = perceived_ws806
     ref = dense_reference(clf, queries)
     assert_same_scores(clf.scores_batch(queries), ref)
     assert_same_scores(np.stack([clf.scores(m) for m in queries]), ref)
-    coarse = HistogramClassifier(10)._set(clf.train_desc_, clf.train_y_ % 10)  # 300 a class
+    coarse = HistogramClassifier(10, "nearest")._set(clf.train_desc_, clf.train_y_ % 10)
     assert_same_scores(coarse.scores_batch(queries), dense_reference(coarse, queries))
     own = clf._scores(clf.train_desc_[:300])[np.arange(300), clf.train_y_[:300]]
     np.testing.assert_allclose(own[clf.train_desc_[:300].any(axis=1)], 1.0, atol=1e-6)
@@ -152,12 +166,45 @@ def test_scores_equal_dense_cosine_on_real_maps(perceived_ws806):
 def test_duplicate_descriptors_tie_exactly(perceived_ws806):
     """A descriptor shared by two classes gives both the same score, bit for bit (the
     reciprocal ranks treat exact ties apart), and repeated views change nothing."""
-    clf, queries, _ = perceived_ws806
+    clf, queries = perceived_ws806
     desc, y = clf.train_desc_, clf.train_y_
-    twice = HistogramClassifier(clf.n_classes)._set(np.concatenate([desc, desc]),
-                                                    np.concatenate([y, y]))
+    twice = HistogramClassifier(clf.n_classes, "nearest")._set(np.concatenate([desc, desc]),
+                                                               np.concatenate([y, y]))
     np.testing.assert_array_equal(twice.scores_batch(queries), clf.scores_batch(queries))
-    alone = HistogramClassifier(2)._set(np.concatenate([desc[:50], desc[:50]]),
-                                        np.repeat([0, 1], 50))
+    alone = HistogramClassifier(2, "nearest")._set(np.concatenate([desc[:50], desc[:50]]),
+                                                   np.repeat([0, 1], 50))
     s = alone.scores_batch(queries)
     assert np.array_equal(s[:, 0], s[:, 1]) and s.max() > 0.5
+
+
+def test_logistic_is_near_scikit_learns_optimum(synthetic_places):
+    """The logistic scores are linear in the Hellinger features, and the budgeted fit (on
+    distinct (view, class) pairs weighted by their counts) ranks like scikit-learn's
+    converged optimum on every training view; classes without views rank last."""
+    import scipy.sparse
+    from sklearn.linear_model import LogisticRegression
+    maps, y = synthetic_places
+    train = maps[:150] + maps[:50]                   # 50 views twice
+    labels = np.concatenate([y[:150], y[:50]])
+    clf = HistogramClassifier(8, "logistic", C=10.0).fit(train, labels)   # classes 6, 7 unseen
+    feats = hellinger(np.stack([descriptor(m) for m in maps[200:]]))
+    got = clf.scores_batch(maps[200:])
+    assert got.any(axis=1).all() and got.dtype == np.float64    # no empty view here
+    np.testing.assert_allclose(got, feats @ clf.coef_.T + clf.intercept_, rtol=1e-5)
+    assert (got[:, 6:] == UNSEEN).all()
+    x = lambda ms: scipy.sparse.csr_matrix(hellinger(np.stack([descriptor(m) for m in ms])))
+    ref = LogisticRegression(C=10.0, max_iter=1000, tol=1e-8).fit(x(train), labels)
+    best = ref.decision_function(x(maps[200:])).argmax(axis=1)
+    assert np.mean(got.argmax(axis=1) == best) >= 0.95
+    np.testing.assert_allclose(np.stack([clf.scores(m) for m in maps[200:]]), got, atol=1e-6)
+
+
+def test_logistic_with_two_classes_and_with_one(synthetic_places):
+    maps, y = synthetic_places
+    keep = y < 2
+    two = HistogramClassifier(3, "logistic").fit([m for m, k in zip(maps, keep) if k], y[keep])
+    s = two.scores_batch([m for m, k in zip(maps, keep) if k])
+    assert np.mean(s[:, :2].argmax(axis=1) == y[keep]) > 0.9
+    assert (s[s.any(axis=1), 2] == UNSEEN).all()                 # empty views score all 0
+    one = HistogramClassifier(3, "logistic").fit(maps[:5], np.ones(5, np.int64)).scores(maps[0])
+    assert one.argmax() == 1 and one[0] == one[2] == UNSEEN

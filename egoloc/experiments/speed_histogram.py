@@ -5,7 +5,9 @@ times two source trees (docs/design/speed-histogram.md):
     python egoloc/experiments/speed_histogram.py DATASET.npz --trees /work/base /work/main
 
 runs ``per_view_ms`` once per tree and repeat, interleaved, each in a fresh process with that
-tree first on PYTHONPATH, and prints each result and the medians as JSON lines.
+tree first on PYTHONPATH, and prints each result and the medians as JSON lines. Each tree
+times its default classifier; ``--method nearest`` times the 1-NN in the last tree, the one
+the baseline c198c95 has.
 """
 import argparse
 import json
@@ -28,14 +30,15 @@ def _seconds(fn, repeats):
     return float(np.median(wall)), float(np.median(cpu))
 
 
-def per_view_ms(train_maps, train_y, n_classes, query_maps, repeats=5) -> dict:
-    """Fit a HistogramClassifier on (train_maps, train_y) and time it on query_maps:
+def per_view_ms(train_maps, train_y, n_classes, query_maps, repeats=5, **params) -> dict:
+    """Fit a HistogramClassifier(n_classes, **params) (no params: each tree's default) on
+    (train_maps, train_y) and time it on query_maps:
     ``fit_s`` (wall seconds, once), ``scores_ms`` / ``scores_cpu_ms`` (wall / CPU ms per
     view, views one at a time) and ``scores_batch_ms`` (wall ms per view, all in one call),
     each the median of ``repeats`` passes after a warm-up call."""
     from egoloc.histogram import HistogramClassifier
     t0 = time.perf_counter()
-    clf = HistogramClassifier(n_classes).fit(train_maps, train_y)
+    clf = HistogramClassifier(n_classes, **params).fit(train_maps, train_y)
     fit_s = time.perf_counter() - t0
     clf.scores(query_maps[0])
     clf.scores_batch(query_maps[:2])
@@ -59,13 +62,13 @@ def gcn_per_view_ms(n_classes, fit_maps, fit_y, query_maps, repeats=5) -> dict:
             "gcn_scores_cpu_ms": 1e3 * cpu / len(query_maps)}
 
 
-def _child(path, n_queries, with_gcn):
+def _child(path, n_queries, with_gcn, params):
     """One process's measurement on the dataset file ``path``, as a dict."""
     import egoloc
     from egoloc import dataset
     ds = dataset.load(path)
     queries = ds.test.maps[:n_queries]
-    out = per_view_ms(ds.train.maps, ds.train.y, ds.places.n_classes, queries)
+    out = per_view_ms(ds.train.maps, ds.train.y, ds.places.n_classes, queries, **params)
     if with_gcn:
         out.update(gcn_per_view_ms(ds.places.n_classes, ds.train.maps[:2000],
                                    ds.train.y[:2000], queries))
@@ -86,10 +89,13 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--queries", type=int, default=300, help="test views timed")
     p.add_argument("--gcn", action="store_true", help="also time the GCN (in the last tree)")
+    p.add_argument("--method", help="HistogramClassifier method in the last tree (default: "
+                   "its default); earlier trees always get their default")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
-        print(json.dumps(_child(args.dataset, args.queries, args.gcn)))
+        params = {"method": args.method} if args.method else {}
+        print(json.dumps(_child(args.dataset, args.queries, args.gcn, params)))
         return
     rows = []
     for _ in range(args.repeats):
@@ -97,7 +103,9 @@ def main(argv=None):
             cmd = [sys.executable, "-c", _LOAD_AND_RUN, os.path.abspath(__file__),
                    os.path.abspath(args.dataset),
                    "--child", "--trees", tree, "--queries", str(args.queries)]
-            cmd += ["--gcn"] if args.gcn and i == len(args.trees) - 1 else []
+            last = i == len(args.trees) - 1
+            cmd += ["--gcn"] if args.gcn and last else []
+            cmd += ["--method", args.method] if args.method and last else []
             env = dict(os.environ, PYTHONPATH=tree)
             done = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True,
                                   check=True)   # cwd: "" on sys.path is the tree too
