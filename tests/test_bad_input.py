@@ -228,7 +228,7 @@ def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     # that lands inside Numba's compiler callbacks is swallowed there, see the notes)
     deadline = time.time() + 180
     seen = ""
-    while not re.search(r"\b[1-9]\d{3,}/200000", seen) and time.time() < deadline:
+    while not re.search(r"\b[1-9]\d{3,}/202000", seen) and time.time() < deadline:   # train + test views
         seen += proc.stderr.read(1)
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
