@@ -384,67 +384,6 @@ def cycle_markdown(c, cfg):
     return "\n".join(lines)
 
 
-# The code before the speed work (issue "Table 1 from nothing in 30 minutes"): the kernels that
-# ``make bench`` times side by side with the current ones, each in its own process.
-BASELINE = "c198c95"
-SPEED_SCRIPTS = ("speed_dataset", "speed_gcn", "speed_histogram", "speed_filter", "speed_cycle")
-
-
-def _speed(script, tree, env):
-    """The JSON that egoloc/experiments/``script``.py (of this tree) prints when it imports
-    egoloc from ``tree``."""
-    import json
-    import subprocess
-    import sys
-    here = os.path.dirname(os.path.abspath(__file__))
-    done = subprocess.run([sys.executable, os.path.join(here, script + ".py")],
-                          env={**env, "PYTHONPATH": tree}, capture_output=True, text=True)
-    if done.returncode:
-        raise RuntimeError(f"{script} under {tree} failed: {done.stderr.strip()[-2000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def against_baseline(out, scripts=SPEED_SCRIPTS, ref=BASELINE, progress=True):
-    """Each speed script run on the baseline tree (``git archive ref``) and on this one, one
-    after the other on the same machine; writes baseline.json and baseline.md (every number
-    both runs report, and baseline / current); returns the dict."""
-    import subprocess
-    import tempfile
-    from tqdm import tqdm
-    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    env = dict(os.environ)
-    results = {}
-    with tempfile.TemporaryDirectory() as base:
-        archive = subprocess.run(["git", "-C", repo, "archive", ref, "egoloc"],
-                                 capture_output=True, check=False)
-        if archive.returncode:
-            raise RuntimeError(f"cannot export the baseline {ref} from {repo} (a git clone "
-                               f"with its history is needed): {archive.stderr.decode().strip()}")
-        subprocess.run(["tar", "-x", "-C", base], input=archive.stdout, check=True)
-        for script in tqdm(scripts, desc="bench: against the baseline", disable=not progress):
-            results[script] = {"baseline": _speed(script, base, env),
-                               "current": _speed(script, repo, env)}
-    write_json(os.path.join(out, "baseline.json"), {"ref": ref, "results": results})
-    lines = [f"# The kernels against the baseline ({ref})\n",
-             "Each script run on the baseline tree and on this one, one after the other, on "
-             f"this machine ({os.cpu_count()} cores). Ratio: baseline / current (above 1: "
-             "faster now, for times; for rates read it inverted).\n"]
-    for script, r in results.items():
-        rows = [(k, _fmt(v), _fmt(r["current"][k]),
-                 f"{v / r['current'][k]:.2f}" if r["current"][k] else "")
-                for k, v in r["baseline"].items()
-                if isinstance(v, (int, float)) and not isinstance(v, bool)
-                and isinstance(r["current"].get(k), (int, float))]
-        lines += [f"\n## {script}\n"] + md_table(("figure", "baseline", "current", "ratio"),
-                                                  rows)
-    write_text(os.path.join(out, "baseline.md"), "\n".join(lines) + "\n")
-    return results
-
-
-def _fmt(v):
-    return f"{v:.4g}" if isinstance(v, float) else str(v)
-
-
 def md_table(headers, rows):
     """Lines of a markdown table."""
     return (["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)] +

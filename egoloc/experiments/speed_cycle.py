@@ -1,5 +1,5 @@
-"""How long one robot cycle takes, simulator included (the figure ``make bench`` compares
-with the baseline tree, docs/design/speed.md).
+"""How long one robot cycle takes, simulator included, on any egoloc tree (run it as a file
+with that tree on PYTHONPATH to compare trees side by side).
 
 A cycle is what ``episode.Robot`` books per viewpoint: render and segmentation noise (the
 simulator), A pre-processing (parse, classifier, reciprocal ranks), B the filter (update,
