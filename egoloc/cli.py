@@ -193,6 +193,12 @@ def cmd_study(args):
                                 table1_dir=args.table1, force=args.force, runner=runner)
 
 
+def cmd_peer(args):
+    from egoloc.experiments import sb3_peer
+    with _runner(args) as runner:
+        return sb3_peer.run(sb3_peer.PeerConfig(args.table1, args.runs), args.out, runner)
+
+
 def cmd_sweep(args):
     from egoloc.experiments import sweep
     with _runner(args) as runner:
@@ -330,6 +336,14 @@ def build_parser():
     _outputs(st, "study", "runs/policy_study/WS")
     _jobs_options(st)
     st.set_defaults(func=cmd_study)
+
+    pe = sub.add_parser("peer", help="the deep-RL peer: stable-baselines3 PPO on Table 1's "
+                                     "test episodes -> runs/sb3_peer/")
+    pe.add_argument("--table1", default=TABLE1, help="the Table 1 run to score against")
+    pe.add_argument("--runs", default=TRAINED, help="trained classifiers")
+    pe.add_argument("--out", default="runs/sb3_peer", help="folder for the peer's tables")
+    _jobs_options(pe)
+    pe.set_defaults(func=cmd_peer)
 
     sw = sub.add_parser("sweep", help="a grid of Table 1 cells from a TOML / JSON config "
                                       "-> runs/sweep/NAME/ (resumes)")

@@ -32,6 +32,7 @@ N_COMPONENTS = 96   # principal directions of the second bound
 MARGIN = 1e-4       # slack of the bounds for their float32 rounding (at most ~1e-5)
 BASIS_SAMPLE = 8192 # descriptors, evenly spaced, whose Gram matrix gives P
 METHODS = ("logistic", "nearest")
+DEFAULT_METHOD = "logistic"   # what ``egoloc train`` and Table 1 fit
 FIT_EPOCHS = 20     # SAGA epochs of the logistic regression (docs/design/classifiers.md)
 UNSEEN = -1e9       # intercept of a class without training views: below any logit
 
@@ -244,17 +245,16 @@ def hellinger(desc) -> np.ndarray:
 
 
 class HistogramClassifier:
-    """Place classifier over semantic histograms. ``method="nearest"`` (the default, Table 1's
-    histogram until its rerun): per class, the best cosine similarity of the view to the
-    class's training descriptors (1-NN, exact and fast: ``_best_per_class``).
-    ``method="logistic"`` (the strongest on validation views, docs/design/classifiers.md):
-    multinomial logistic regression over the Hellinger features (``hellinger``) with inverse
-    regularisation ``C``; a view's scores are its logits.
+    """Place classifier over semantic histograms. ``method="logistic"`` (the default, chosen
+    on validation views, docs/design/classifiers.md): multinomial logistic regression over
+    the Hellinger features (``hellinger``) with inverse regularisation ``C``; a view's scores
+    are its logits. ``method="nearest"``: per class, the best cosine similarity of the view
+    to the class's training descriptors (1-NN, exact: ``_best_per_class``).
 
     Either way an empty view (no 2-hop walk) scores every class 0, and a class without
     training views scores below every class with some."""
 
-    def __init__(self, n_classes: int, method: str = "nearest", C: float = 100.0):
+    def __init__(self, n_classes: int, method: str = DEFAULT_METHOD, C: float = 100.0):
         if method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         self.n_classes, self.method, self.C = n_classes, method, float(C)

@@ -32,13 +32,14 @@ PAPER = {  # Table 1 of the paper, top-1 accuracy in percent (None = N/A)
     ("histogram", "single"): (None, 26.0, 19.0, 31.6, None),
 }
 WORKSPACES = ("ws800", "ws801", "ws802", "ws806", "ws808")
-# Table 1's rows: the paper's three (active: the paper's NNQL planner), and the best fixed
-# policy (the one action with the best top-1 on validation episodes, per preset and classifier)
-MODES = ("active", "lookahead", "fixed", "passive", "single")
-ROW_NAMES = {"active": "active (paper NNQL)", "lookahead": "look-ahead planner",
-             "fixed": "best fixed action", "passive": "passive (random actions)",
-             "single": "single view"}
-ROBOT_MODE = {"lookahead": "active", "fixed": "active"}   # rows whose planner acts
+# Table 1's rows: the paper's three (active: the paper's NNQL planner), the best fixed
+# policy (the one action with the best top-1 on validation episodes, per preset and
+# classifier), the trained planner that improves on it and the look-ahead planner
+MODES = ("active", "improved", "lookahead", "fixed", "passive", "single")
+ROW_NAMES = {"active": "active (paper NNQL)", "improved": "trained (improves best fixed)",
+             "lookahead": "look-ahead planner", "fixed": "best fixed action",
+             "passive": "passive (random actions)", "single": "single view"}
+ROBOT_MODE = {"improved": "active", "lookahead": "active", "fixed": "active"}  # planner acts
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class Table1Config:
     n_particles: int = 10_000
     n_cycles: int = 4
     n_val_episodes: int = 300          # validation episodes per fixed action (the "fixed" row)
+    n_check_episodes: int = 1_000      # the trained planner's check on other validation episodes
     seed: int = 0
     noise_level: float = 1.0           # segmentation noise of the datasets and the episodes
     cell_m: float = 2.0                # the place grid: cell size (m) x heading bin (deg)
@@ -63,6 +65,7 @@ class Table1Config:
         from egoloc.workspace.noise import MAX_LEVEL
         lowest = {"n_train_views": 1, "n_test_views": 1, "n_train_episodes": 0,
                   "n_test_episodes": 1, "n_particles": 1, "n_cycles": 1, "n_val_episodes": 1,
+                  "n_check_episodes": 1,
                   "seed": 0}
         for name, lo in lowest.items():
             value = getattr(self, name)
@@ -91,7 +94,8 @@ class Table1Config:
     def quick(cls):
         """Smoke version: the whole pipeline on small numbers (minutes, not an hour)."""
         return cls(n_train_views=2_000, n_test_views=300, n_train_episodes=200,
-                   n_test_episodes=100, n_particles=2_000, n_val_episodes=30)
+                   n_test_episodes=100, n_particles=2_000, n_val_episodes=30,
+                   n_check_episodes=30)
 
     @classmethod
     def load(cls, path):
@@ -269,10 +273,94 @@ def _fixed_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
                     "train_seconds": record["seconds"]}
 
 
-def _set_planner(robot, mode, table1_dir, ws_name, clf_name):
-    """Give ``robot`` the planner of row ``mode`` of the Table 1 run in ``table1_dir``."""
+def improved_path(table1_dir, ws_name, clf_name):
+    """Where Table 1 saves the trained planner that improves the best fixed action."""
+    return planner_path(table1_dir, ws_name, clf_name).removesuffix(".npz") + "-improved.npz"
+
+
+IMPROVED_SETTINGS = PLANNER_SETTINGS + ("n_val_episodes", "n_check_episodes")
+
+
+def _validation_success(robot, cfg, start_stream, episode_stream, n):
+    """(n,) bool: ``robot``'s planner on n validation episodes of the two streams."""
+    starts = start_poses(robot.ws, n, cfg.seed, start_stream)
+    return np.array([robot.episode(pose, "active", stream(cfg.seed, episode_stream, i),
+                                   episode_index=i).success for i, pose in enumerate(starts)])
+
+
+def _improved_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
+    """Train the planner that improves on the best fixed action of one (workspace,
+    classifier) (``egoloc.planners.improved``; the best fixed action is chosen first when
+    not yet) on cfg.n_train_episodes deviation episodes of the training stream, and check it
+    on cfg.n_check_episodes validation episodes (streams ``check_starts``,
+    ``check_episode``, apart from those that chose the fixed action) against the best fixed
+    action and random actions: top-1 of each and the paired McNemar p. Returns (the record,
+    its seconds); a saved planner of the same settings and classifier is reused."""
+    from egoloc import dataset
+    from egoloc.fileio import ArtifactError, rebuild_or_refuse
+    from egoloc.planners import FixedAction
+    from egoloc.planners.improved import ImprovedPlanner, PlaceTable
+    fixed = _fixed_job(cfg, ws_name, clf_name, runs_root, out, rebuild)[0]
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    settings = {k: getattr(cfg, k) for k in IMPROVED_SETTINGS}
+    expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
+    path = improved_path(out, ws_name, clf_name)
+    if os.path.exists(path):
+        try:
+            ImprovedPlanner.load(path, expect)
+            with open(path.removesuffix(".npz") + ".json") as f:
+                record = json.load(f)
+            if record.get("checksum") == ImprovedPlanner.load(path, expect).checksum_:
+                return record, {"workspace": ws_name, "classifier": clf_name,
+                                "train_seconds": record["seconds"], "reused": True}
+        except (ArtifactError, OSError, ValueError, KeyError) as e:
+            rebuild_or_refuse("trained planner", e if isinstance(e, ArtifactError) else
+                              ArtifactError(f"{path} has no check record"), rebuild)
+    t0 = time.perf_counter()
+    starts = start_poses(robot.ws, cfg.n_train_episodes, cfg.seed, "train_starts")
+    data = ImprovedPlanner.collect(robot, fixed["action"], starts,
+                                   (stream(cfg.seed, "train_episode", i)
+                                    for i in range(len(starts))), cfg.seed)
+    ds = dataset.get(_train_config(cfg, ws_name, clf_name).dataset_config(), root=data_root,
+                     progress=False)
+    table = PlaceTable.build(robot.ws, robot.places, TABLE1_ACTIONS, ds.train.poses)
+    planner = ImprovedPlanner(TABLE1_ACTIONS, table, fixed["action"], seed=cfg.seed).fit(*data)
+    train_seconds = time.perf_counter() - t0
+    checked = {}
+    for name, policy in (("improved", planner), ("fixed", FixedAction(fixed["action"])),
+                         ("passive", None)):
+        robot.planner = policy
+        if policy is None:      # random actions: the passive row's rule, on the same starts
+            starts_check = start_poses(robot.ws, cfg.n_check_episodes, cfg.seed, "check_starts")
+            checked[name] = np.array([robot.episode(p, "passive", stream(
+                cfg.seed, "check_episode", i)).success for i, p in enumerate(starts_check)])
+        else:
+            checked[name] = _validation_success(robot, cfg, "check_starts", "check_episode",
+                                                cfg.n_check_episodes)
+    checksum = planner.save(path, expect)
+    record = {"workspace": ws_name, "classifier": clf_name, "base_action": fixed["action"],
+              "margin": planner.margin, "checksum": checksum,
+              "train_success": float(np.mean(data[2])), "train_seconds": train_seconds,
+              "check_top1": {k: 100.0 * float(v.mean()) for k, v in checked.items()},
+              "check_p": {f"improved_vs_{b}": mcnemar_p(checked["improved"], checked[b])
+                          for b in ("fixed", "passive")},
+              "n_check": cfg.n_check_episodes, "seconds": time.perf_counter() - t0}
+    write_json(path.removesuffix(".npz") + ".json", record)
+    return record, {"workspace": ws_name, "classifier": clf_name,
+                    "train_seconds": record["seconds"]}
+
+
+def _set_planner(robot, mode, cfg, table1_dir, ws_name, clf_name):
+    """Give ``robot`` the planner of row ``mode`` of the Table 1 run of ``cfg`` in
+    ``table1_dir``."""
     if mode == "active":
         robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
+    elif mode == "improved":
+        from egoloc.planners.improved import ImprovedPlanner
+        robot.planner = ImprovedPlanner.load(
+            improved_path(table1_dir, ws_name, clf_name),
+            {**planner_provenance(ws_name, robot.classifier),
+             "settings": {k: getattr(cfg, k) for k in IMPROVED_SETTINGS}})
     elif mode == "lookahead":
         from egoloc.planners.lookahead import LookAheadPlanner
         robot.planner = LookAheadPlanner.load(
@@ -294,7 +382,7 @@ def _test_job(cfg, ws_name, clf_name, mode, first, last, runs_root, out):
     planner; returns (their rows, the job's seconds)."""
     t0 = time.perf_counter()
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
-    _set_planner(robot, mode, out, ws_name, clf_name)
+    _set_planner(robot, mode, cfg, out, ws_name, clf_name)
     rows = []
     for i in range(first, last):
         pose, rng = test_episode(robot.ws, cfg, i)
@@ -331,8 +419,9 @@ def summarise(rows):
     return metrics
 
 
-COMPARISONS = (("active", "passive"), ("active", "fixed"), ("lookahead", "passive"),
-               ("lookahead", "fixed"), ("fixed", "passive"))
+COMPARISONS = (("active", "passive"), ("active", "fixed"), ("improved", "passive"),
+               ("improved", "fixed"), ("lookahead", "passive"), ("lookahead", "fixed"),
+               ("fixed", "passive"))
 
 
 def paired_tests(rows):
@@ -451,7 +540,31 @@ def write_outputs(rows, extra, config, out, wall_s, version=None, timing=None, r
     write_text(os.path.join(out, "table1.md"), text)
     if extra.get("classifiers"):
         write_text(os.path.join(out, "single_view.md"), single_view_markdown(extra, config))
+    if extra.get("improved_check"):
+        write_text(os.path.join(out, "planner_check.md"), check_markdown(extra, config))
     return metrics
+
+
+def check_markdown(extra, config):
+    """The trained planner's check on validation episodes (never the test episodes): its
+    top-1 beside the best fixed action's and random actions', and the paired McNemar p."""
+    lines = ["# The trained planner on validation episodes", "",
+             f"{config.n_check_episodes} validation episodes per cell (streams check_starts, "
+             "check_episode: neither the test episodes nor those that chose the fixed "
+             f"action); planner trained on {config.n_train_episodes} episodes that leave the "
+             "best fixed action once. Top-1 (%) and the paired difference (points, exact "
+             "McNemar p).", "",
+             "| classifier | workspace | base action | trained | best fixed | random actions "
+             "| trained - fixed | trained - random |", "|---|---|---|---|---|---|---|---|"]
+    for r in extra["improved_check"]:
+        top, p = r["check_top1"], r["check_p"]
+        lines.append(
+            f"| {'GCN' if r['classifier'] == 'gcn' else 'sem. histo.'} | {r['workspace']} | "
+            f"{r['base_action']} {TABLE1_ACTIONS[r['base_action']]} | {top['improved']:.1f} | "
+            f"{top['fixed']:.1f} | {top['passive']:.1f} | "
+            f"{top['improved'] - top['fixed']:+.1f} (p = {p['improved_vs_fixed']:.2g}) | "
+            f"{top['improved'] - top['passive']:+.1f} (p = {p['improved_vs_passive']:.2g}) |")
+    return "\n".join(lines) + "\n"
 
 
 def single_view_markdown(extra, config):
@@ -594,7 +707,7 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
     t_round = time.perf_counter()
     done = runner.map(_training_job, [
         (trainings[k], [(mode, (plans[p][0], ws, clf, plans[p][3], plans[p][1], rebuild)
-                         + ((plans[p][2],) if mode == "lookahead" else ()))
+                         + ((plans[p][2],) if mode in ("lookahead", "improved") else ()))
                         for mode, p, ws, clf in followups[k]]) for k in keys],
         desc="classifiers and planners",
         name=lambda job: f"({job[0][1]}, {job[0][2]} in {job[0][4]})")
@@ -650,9 +763,10 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
 
 # what a row needs once its classifier is trained: a planner trained or built, a fixed action
 # chosen
-FOLLOWUPS = {"active": _planner_job, "lookahead": _lookahead_job, "fixed": _fixed_job}
+FOLLOWUPS = {"active": _planner_job, "lookahead": _lookahead_job, "fixed": _fixed_job,
+             "improved": _improved_job}
 FOLLOWUP_PHASE = {"active": "planners", "lookahead": "look-ahead build",
-                  "fixed": "best fixed choice"}
+                  "fixed": "best fixed choice", "improved": "trained planner"}
 
 
 def _training_job(classifier_args, followups):
@@ -680,7 +794,7 @@ def _add_phase(phases, phase, ws, cpu_seconds, wall_seconds=None):
 
 
 PHASES = ("datasets", "classifiers", "planners", "look-ahead build", "best fixed choice",
-          "test episodes")
+          "trained planner", "test episodes")
 SHARED_ROUND = "classifiers and planners"    # one round of jobs: wall time of both together
 
 
@@ -692,7 +806,8 @@ def phases_markdown(phases, wall_s):
              "|---|" + "---|" * (len(names) + 2)]
     for phase in PHASES:
         cpu = phases.get(phase, {}).get("cpu_seconds", {})
-        shared = phase in ("classifiers", "planners", "look-ahead build", "best fixed choice")
+        shared = phase in ("classifiers", "planners", "look-ahead build", "best fixed choice",
+                           "trained planner")
         wall = phases.get(SHARED_ROUND if shared else phase, {}).get("wall_seconds")
         wall_text = "" if wall is None else f"{wall:.0f}" + (f" ({SHARED_ROUND})" if shared
                                                              else "")
@@ -722,6 +837,7 @@ def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner)
                               for m in clf_metrics],
               "planners": [r[1] for mode, r in planners if mode == "active"],
               "best_fixed": [r[1] for mode, r in planners if mode == "fixed"],
+              "improved": [r[1] for mode, r in planners if mode == "improved"],
               "test_episodes_seconds": sum(seconds for _, seconds in test_blocks)}
     for m, t in zip(clf_metrics, timing["classifiers"]):
         m.update(workspace=t["workspace"], classifier=t["classifier"])
@@ -729,7 +845,11 @@ def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner)
              "episodes": [r[0] for mode, r in planners if mode == "active"],
              "best_fixed": [{k: r[0][k] for k in ("workspace", "classifier", "action",
                                                   "val_top1")}
-                            for mode, r in planners if mode == "fixed"]}
+                            for mode, r in planners if mode == "fixed"],
+             "improved_check": [{k: r[0][k] for k in ("workspace", "classifier", "base_action",
+                                                      "margin", "check_top1", "check_p",
+                                                      "n_check", "train_success")}
+                                for mode, r in planners if mode == "improved"]}
     return write_outputs([r for rows, _ in test_blocks for r in rows], extra, config, out,
                          wall_s, timing={**timing, "pooled_runs": pooled},
                          runner=repr(runner))
@@ -764,7 +884,7 @@ def episode(ws_name, mode="active", clf_name="gcn", index=0, runs_root="runs/tra
         robot = robot_of(cfg, ws_name, clf_name, runs_root)
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{e} (or `make reproduce`, which trains everything)") from None
-    _set_planner(robot, mode, table1_dir, ws_name, clf_name)
+    _set_planner(robot, mode, cfg, table1_dir, ws_name, clf_name)
     ws = robot.ws
     start, rng = test_episode(ws, cfg, index)
     res = robot.episode(start, ROBOT_MODE.get(mode, mode), rng, episode_index=index,

@@ -112,6 +112,9 @@ def finished(config, root="runs/train", dataset_checksum=None, rebuild=True):
         return None
     if settings_differ(clf.provenance_.get("train_config") or {}, config):
         return None
+    from egoloc.histogram import DEFAULT_METHOD
+    if getattr(clf, "method", DEFAULT_METHOD) != DEFAULT_METHOD:
+        return None     # a histogram of the method that was the default before
     try:
         with open(os.path.join(out, "metrics.json")) as f:   # written last by ``run``
             return json.load(f)

@@ -8,13 +8,17 @@ Table 1 and the policy study drive them alike. One module each:
 - ``fixed``: the same action every time (``FixedAction``); Table 1's "best fixed" row is
   the one with the best validation top-1;
 - ``lookahead``: one action ahead by simulated outcomes over the classifier's training views
-  (``LookAheadPlanner``), the paper's definition of planning, with no learning.
+  (``LookAheadPlanner``), the paper's definition of planning, with no learning;
+- ``improved``: one step of policy improvement over the best fixed action, learnt from
+  episodes that leave it once (``ImprovedPlanner``), Table 1's trained planner.
 
 A new planner is one module here with a class that satisfies ``Planner``.
 """
 from egoloc.planners.base import Planner, greedy_action
 from egoloc.planners.fixed import FixedAction
+from egoloc.planners.improved import ImprovedPlanner
 from egoloc.planners.lookahead import LookAheadPlanner
 from egoloc.planners.nnql import NNQPlanner
 
-__all__ = ["Planner", "greedy_action", "FixedAction", "LookAheadPlanner", "NNQPlanner"]
+__all__ = ["Planner", "greedy_action", "FixedAction", "ImprovedPlanner", "LookAheadPlanner",
+           "NNQPlanner"]

@@ -1,0 +1,115 @@
+"""The trained planner that improves on the best fixed action (egoloc.planners.improved)."""
+import numpy as np
+import pytest
+from scipy.stats import chisquare
+
+from egoloc.fileio import ArtifactError
+from egoloc.planners.improved import (ImprovedPlanner, PlaceTable, Trees, _Deviation, design,
+                                      seen_turns)
+
+ACTIONS = ((0.0, 0.0), (90.0, 0.0), (-90.0, 0.0))
+
+
+def test_trees_predict_as_scikit_learn():
+    from sklearn.ensemble import HistGradientBoostingRegressor
+    rng = np.random.default_rng(0)
+    x = design(rng.random((3000, 5)), rng.integers(-1, 3, 3000), 3, rng.integers(0, 3, 3000))
+    y = np.sin(4 * x[:, 0]) + x[:, 1] * x[:, -1] + rng.normal(0, 0.1, 3000)
+    model = HistGradientBoostingRegressor(max_iter=50, random_state=0).fit(x, y)
+    rows = design(rng.random((500, 5)), rng.integers(-1, 3, 500), 3)
+    np.testing.assert_allclose(Trees.of(model).predict(rows), model.predict(rows), rtol=0,
+                               atol=1e-12)
+
+
+def test_seen_turns_match_a_plain_walk():
+    rng = np.random.default_rng(1)
+    rotations = np.array([0.0, 30.0, -90.0, 180.0])
+    actions = rng.integers(0, 4, (50, 3))
+    for t in range(4):
+        got = seen_turns(rotations, actions, t)
+        for i in range(50):
+            headings = np.concatenate([[0.0], np.cumsum(rotations[actions[i, :t]])])
+            np.testing.assert_allclose(got[i], headings - headings[-1])
+
+
+def test_the_behaviour_leaves_the_base_once_uniformly_and_replays():
+    def play(seed, n):
+        behaviour = _Deviation(3, 1, 3, seed)
+        for i in range(n):
+            behaviour.begin_episode(i)
+            for _ in range(3):
+                behaviour.act(np.zeros(4), i)
+        return np.array(behaviour.actions)
+
+    actions = play(0, 9000)
+    off = actions != 1
+    assert off.sum(axis=1).max() == 1                  # one deviation at most
+    taus = np.array([behaviour_tau for behaviour_tau in range(3)])
+    counts = [[np.sum(off[:, t] & (actions[:, t] == a)) for a in (0, 2)] for t in taus]
+    # each (decision, other action) is 1/9 of the episodes; the base at tau is 3/9 in all
+    assert chisquare(np.ravel(counts) + 0.0).pvalue > 1e-3
+    assert abs((~off).all(axis=1).mean() - 1 / 3) < 0.02
+    np.testing.assert_array_equal(actions[:100], play(0, 100))
+    assert not np.array_equal(actions[:100], play(1, 100))
+
+
+def _planted(n, rng, base=0):
+    """Deviation episodes of 2 decisions over 6 classes whose success is 0.5, or 0.8 when
+    action 2 is taken at decision 1 while class 3 leads."""
+    states = rng.random((n, 2, 6))
+    tau, dev = rng.integers(0, 2, n), rng.integers(0, 3, n)
+    actions = np.full((n, 2), base)
+    actions[np.arange(n), tau] = dev
+    good = (actions[:, 1] == 2) & (states[:, 1].argmax(axis=1) == 3)
+    return states, actions, rng.random(n) < np.where(good, 0.8, 0.5)
+
+
+def _table():
+    rng = np.random.default_rng(5)
+    return PlaceTable(np.column_stack([rng.random((6, 2)) * 10, rng.random(6) * 6]),
+                      np.ones((6, 3)))
+
+
+def test_fit_finds_a_planted_better_action_and_keeps_the_base_elsewhere():
+    """A +0.3 gain planted in one situation, found from 12,000 episodes; margin 0.1 (at the
+    default 0.05 the fitted noise leaves the base action in about 15 % of the other cases
+    here, the planner's known weakness on few episodes)."""
+    rng = np.random.default_rng(2)
+    planner = ImprovedPlanner(ACTIONS, _table(), base=0, margin=0.1).fit(*_planted(12000, rng))
+    probe = rng.random((400, 6))
+    lead3 = probe.argmax(axis=1) == 3
+    chosen = []
+    for scores in probe:
+        planner.begin_episode(0)
+        planner._taken = [0]                      # at decision 1, after the base action
+        chosen.append(planner.act(scores, 0))
+    chosen = np.array(chosen)
+    assert np.mean(chosen[lead3] == 2) > 0.9
+    assert np.mean(chosen[~lead3] == 0) > 0.9
+    # at decision 0 no action is better: the margin keeps the base
+    first = [(planner.begin_episode(0), planner.act(s, 0))[1] for s in probe]
+    assert np.mean(np.array(first) == 0) > 0.9
+
+
+def test_save_load_round_trip_and_a_damaged_file_is_refused(tmp_path):
+    rng = np.random.default_rng(3)
+    planner = ImprovedPlanner(ACTIONS, _table(), base=0).fit(*_planted(3000, rng))
+    path = tmp_path / "p.npz"
+    planner.save(path, {"workspace": "toy"})
+    back = ImprovedPlanner.load(path, {"workspace": "toy"})
+    for scores in rng.random((20, 6)):
+        np.testing.assert_array_equal(back.q_values(scores, [1]), planner.q_values(scores, [1]))
+    with pytest.raises(ArtifactError):
+        ImprovedPlanner.load(path, {"workspace": "other"})
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ArtifactError):
+        ImprovedPlanner.load(path)
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ValueError, match="base action"):
+        ImprovedPlanner(ACTIONS, _table(), base=3)
+    with pytest.raises(ValueError, match="margin"):
+        ImprovedPlanner(ACTIONS, _table(), base=0, margin=-0.1)
