@@ -61,10 +61,13 @@ def test_grid_class_ids_follow_the_convention(presets):
     np.testing.assert_array_equal(places.classify(poses), expected)
 
 
-def test_default_training_size_is_per_place_class():
-    per = dataset.TRAIN_VIEWS_PER_CLASS
-    assert dataset.DatasetConfig("ws806").n_train == per * 336
-    assert dataset.DatasetConfig("ws802").n_train == per * 720
+def test_default_training_size_is_per_place_class(presets):
+    """The default is TRAIN_VIEWS_PER_CLASS views for every place class that the grid of
+    each preset really holds (GridPlaces counts the 2 m x 30 deg classes with free space)."""
+    from egoloc.places import GridPlaces
+    for name, ws in presets.items():
+        assert dataset.DatasetConfig(name).n_train == \
+            dataset.TRAIN_VIEWS_PER_CLASS * GridPlaces(ws).n_classes, name
     assert dataset.DatasetConfig("ws802", n_train=50).n_train == 50
     with pytest.raises(ValueError, match="ws800, ws801"):
         dataset.DatasetConfig("ws999")

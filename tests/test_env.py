@@ -113,3 +113,23 @@ def test_a_vectorised_env_trains_stable_baselines3s_ppo_a_few_steps(robot):
     model.learn(24)
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (2,) and all(0 <= a < 9 for a in actions)
+
+
+def test_the_peer_adapter_acts_as_its_policy_does_in_the_env(robot):
+    """SB3Planner (egoloc peer) in Robot.episode takes the actions that the PPO policy takes
+    on the env's float32 observations, so the peer's Table 1 episodes are the env's."""
+    from stable_baselines3 import PPO
+    from egoloc.experiments.sb3_peer import SB3Planner
+    env = egoloc_env.ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32, seed=0)
+    model = PPO("MlpPolicy", env, n_steps=30, batch_size=30, n_epochs=2, seed=0)
+    model.learn(60)
+    robot.planner = SB3Planner(model)
+    for i, start in enumerate(robot.ws.sample_free_poses(6, np.random.default_rng(8))):
+        direct = robot.episode(start, "active", np.random.default_rng([9, i]))
+        obs, _ = env.reset(options={"pose": start, "rng": np.random.default_rng([9, i])})
+        actions, done = [], False
+        while not done:
+            actions.append(int(model.predict(obs, deterministic=True)[0]))
+            obs, _, done, _, _ = env.step(actions[-1])
+        assert actions == [c.action for c in direct.cycles[:-1]]
+    robot.planner = None
