@@ -7,6 +7,7 @@ import os
 import time
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from egoloc import dataset, jobs
@@ -104,7 +105,7 @@ def test_bad_runner_settings_are_refused(monkeypatch):
 
 TINY = table1.Table1Config(workspaces=("ws806",), n_train_views=900, n_test_views=100,
                            n_train_episodes=20, n_test_episodes=24, n_particles=400,
-                           n_val_episodes=4)
+                           n_val_episodes=4, n_check_episodes=8)
 
 
 def _table1(root, runner):
@@ -182,6 +183,27 @@ def test_a_rerun_reuses_what_it_made_and_announces_what_is_damaged(tmp_path, cap
     assert train.finished(other, root, ds.checksum) is None      # other settings
     (folder / "metrics.json").unlink()                            # the run did not complete
     assert train.finished(tcfg, root, ds.checksum) is None
+
+
+def test_the_trained_planners_check_is_its_saved_planner_on_the_check_streams(tmp_path):
+    """planner_check's top-1 of the trained planner and of the best fixed action equal a
+    plain loop of episodes on the check streams, the trained one loaded from its file."""
+    from egoloc.experiments.common import start_poses, stream
+    from egoloc.planners import FixedAction
+    from egoloc.planners.improved import ImprovedPlanner
+    _table1(tmp_path, Runner(1))
+    out = tmp_path / "table1"
+    record = json.loads((out / "planners" / "ws806-histogram-improved.json").read_text())
+    robot = table1.robot_of(TINY, "ws806", "histogram", str(tmp_path / "train"))
+    starts = start_poses(robot.ws, TINY.n_check_episodes, TINY.seed, "check_starts")
+    for name, planner in (("improved", ImprovedPlanner.load(
+            str(out / "planners" / "ws806-histogram-improved.npz"))),
+                          ("fixed", FixedAction(record["base_action"]))):
+        robot.planner = planner
+        won = [robot.episode(p, "active", stream(TINY.seed, "check_episode", i),
+                             episode_index=i).success for i, p in enumerate(starts)]
+        assert record["check_top1"][name] == 100.0 * np.mean(won), name
+    assert "| sem. histo. | ws806 |" in (out / "planner_check.md").read_text()
 
 
 def test_the_speedup_formatter_divides_each_backends_wall_time_by_jobs_1s():

@@ -13,6 +13,8 @@ PUBLISHED = {
     "table1/table1.md": "table1.md",
     "table1/timing.md": "reproduce_timing.md",
     "table1/single_view.md": "single_view.md",
+    "table1/planner_check.md": "planner_check.md",
+    "sb3_peer/peer.md": "sb3_peer.md",
     "table1-gcn/table1.md": "table1_gcn.md",          # Table 1's GCN rows run alone
     "table1-gcn/single_view.md": "single_view_gcn.md",
     "bench/summary.md": "bench_summary.md",

@@ -281,10 +281,10 @@ def improved_path(table1_dir, ws_name, clf_name):
 IMPROVED_SETTINGS = PLANNER_SETTINGS + ("n_val_episodes", "n_check_episodes")
 
 
-def _validation_success(robot, cfg, start_stream, episode_stream, n):
-    """(n,) bool: ``robot``'s planner on n validation episodes of the two streams."""
+def _validation_success(robot, cfg, start_stream, episode_stream, n, mode="active"):
+    """(n,) bool: ``robot`` in ``mode`` on n validation episodes of the two streams."""
     starts = start_poses(robot.ws, n, cfg.seed, start_stream)
-    return np.array([robot.episode(pose, "active", stream(cfg.seed, episode_stream, i),
+    return np.array([robot.episode(pose, mode, stream(cfg.seed, episode_stream, i),
                                    episode_index=i).success for i, pose in enumerate(starts)])
 
 
@@ -307,10 +307,10 @@ def _improved_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
     path = improved_path(out, ws_name, clf_name)
     if os.path.exists(path):
         try:
-            ImprovedPlanner.load(path, expect)
+            saved = ImprovedPlanner.load(path, expect)
             with open(path.removesuffix(".npz") + ".json") as f:
                 record = json.load(f)
-            if record.get("checksum") == ImprovedPlanner.load(path, expect).checksum_:
+            if record.get("checksum") == saved.checksum_:
                 return record, {"workspace": ws_name, "classifier": clf_name,
                                 "train_seconds": record["seconds"], "reused": True}
         except (ArtifactError, OSError, ValueError, KeyError) as e:
@@ -330,13 +330,9 @@ def _improved_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
     for name, policy in (("improved", planner), ("fixed", FixedAction(fixed["action"])),
                          ("passive", None)):
         robot.planner = policy
-        if policy is None:      # random actions: the passive row's rule, on the same starts
-            starts_check = start_poses(robot.ws, cfg.n_check_episodes, cfg.seed, "check_starts")
-            checked[name] = np.array([robot.episode(p, "passive", stream(
-                cfg.seed, "check_episode", i)).success for i, p in enumerate(starts_check)])
-        else:
-            checked[name] = _validation_success(robot, cfg, "check_starts", "check_episode",
-                                                cfg.n_check_episodes)
+        checked[name] = _validation_success(robot, cfg, "check_starts", "check_episode",
+                                            cfg.n_check_episodes,
+                                            "active" if policy else "passive")
     checksum = planner.save(path, expect)
     record = {"workspace": ws_name, "classifier": clf_name, "base_action": fixed["action"],
               "margin": planner.margin, "checksum": checksum,
