@@ -181,7 +181,8 @@ def cmd_longterm(args):
     from egoloc.experiments import longterm
     args.unstick = not args.no_unstick
     return longterm.main(_config(LongtermConfig, args, "workspace", "classifier",
-                                 "n_train_episodes", "n_eval_episodes", "unstick", "seed"),
+                                 "n_train_episodes", "n_eval_episodes", "unstick", "seed",
+                                 "walk"),
                          runs_root=args.runs, out=args.out, force=args.force)
 
 
@@ -324,7 +325,8 @@ def build_parser():
     _field(lt, "--eval-episodes", LongtermConfig, "n_eval_episodes")
     lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
     _field(lt, "--seed", LongtermConfig, "seed")
-    _outputs(lt, "walk", "runs/longterm/WS[-no-unstick]")
+    _field(lt, "--walk", LongtermConfig, "walk")
+    _outputs(lt, "walk", "runs/longterm/WS[-no-unstick][-walkN]")
     lt.set_defaults(func=cmd_longterm)
 
     st = sub.add_parser("study", help="why the planner helps (validation episodes) "

@@ -92,11 +92,13 @@ class Robot:
         self.blocked = False          # the last drive hit an obstacle almost at once
 
     def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False,
-                continue_walk=False):
+                continue_walk=False, greedy=None):
         """Run one episode from ``start_pose``; ``rng`` drives the filter's particles,
         perception noise, actuation noise and random actions, so the same rng replays the
         same episode. With ``learn`` the planner is updated incrementally after each
-        transition; ``continue_walk`` keeps the dead-end state of the previous episode."""
+        transition; ``greedy``: the planner acts greedily (default: unless it learns);
+        ``continue_walk`` keeps the dead-end state of the previous episode."""
+        greedy = not learn if greedy is None else greedy
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         if mode == "active" and self.planner is None:
@@ -122,7 +124,7 @@ class Robot:
             if not last:
                 t6 = clock()
                 if mode == "active":
-                    action = self.planner.act(state, episode_index, greedy=not learn)
+                    action = self.planner.act(state, episode_index, greedy=greedy)
                 else:
                     action = int(rng.integers(len(self.actions)))
                 times["C_plan"] = clock() - t6

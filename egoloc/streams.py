@@ -24,7 +24,7 @@ STREAMS = {
     # experiments (egoloc.experiments); index: episode, or none
     "train_starts": 10, "test_starts": 11, "val_starts": 12, "check_starts": 13,
     "train_episode": 20, "test_episode": 30, "longterm": 40, "fixed_choice": 41,
-    "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "check_episode": 61,
+    "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "check_episode": 61, "bootstrap": 62,
     "kidnap": 70,
 }
 

@@ -3,8 +3,18 @@
 Each episode starts where the previous one ended; the filter is re-initialised at every
 episode start; L = 4 with the paper's nine long-term actions; the planner's own epsilon-greedy
 policy explores for 10,000 training episodes, then 1,000 greedy evaluation episodes continue
-the same walk. Dead ends: a drive stopped by an obstacle within 5 cm counts as stuck; with
-``unstick`` the next action becomes a random turn in place (no teleporting).
+the same walk (phase ``eval``, the planner frozen, as the paper evaluates). A second branch
+continues the walk from the same end of training, the same random stream and planner, with
+the planner greedy (epsilon 0) but still learning from the true rewards (phase
+``eval_learning``): whether the training phase's top-1 owes to learning online. Dead ends: a
+drive stopped by an obstacle within 5 cm counts as stuck; with ``unstick`` the next action
+becomes a random turn in place (no teleporting). ``walk`` picks the walk's random stream
+(start pose, noise, exploration) with the classifier unchanged.
+
+Per phase (``walk_stats``): top-1 with a 95 % moving-block bootstrap interval (blocks of
+``block`` consecutive episodes: successes along one walk are correlated), how many distinct
+``cell_m`` cells the episodes started in, and the longest run of consecutive episodes that
+started in one cell.
 
 An evaluation start pose counts as visited when some training viewpoint lay within
 ``near_m`` metres and ``near_deg`` degrees of it (the paper: "coordinates that the robot had
@@ -13,6 +23,7 @@ during training?) is reported too, though the walk visits most classes.
 """
 from __future__ import annotations
 
+import copy
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -42,6 +53,9 @@ class LongtermConfig:
     near_m: float = 0.5
     near_deg: float = 30.0
     seed: int = 0
+    walk: int = 0          # the walk's random stream (the classifier is the seed's)
+    cell_m: float = 0.5    # cells of walk_stats (m)
+    block: int = 50        # episodes per bootstrap block
 
     def __post_init__(self):
         if self.n_train_episodes < 1 or self.n_eval_episodes < 1:
@@ -53,7 +67,30 @@ def default_out(cfg):
     """runs/longterm/WS/, or runs/longterm/WS-no-unstick/ for a walk without the escape."""
     from egoloc.workspace.frames import key
     return os.path.join("runs", "longterm", key(cfg.workspace) + ("" if cfg.unstick
-                                                                   else "-no-unstick"))
+                                                                   else "-no-unstick")
+                        + (f"-walk{cfg.walk}" if cfg.walk else ""))
+
+
+def walk_stats(rows, cell_m, block, seed=0, n_boot=2000):
+    """Of consecutive episodes ``rows`` (success, start_x, start_y): top-1 (%), its 95 %
+    moving-block bootstrap interval (blocks of ``block`` episodes, ``n_boot`` resamples from
+    stream "bootstrap"), the number of distinct ``cell_m`` cells they started in and the
+    longest run of consecutive episodes started in one cell."""
+    success = np.array([float(r["success"]) for r in rows])
+    cells = np.floor(np.array([[float(r["start_x"]), float(r["start_y"])] for r in rows])
+                     / cell_m).astype(np.int64)
+    longest = run = 1
+    for a, b in zip(cells, cells[1:]):
+        run = run + 1 if (a == b).all() else 1
+        longest = max(longest, run)
+    n, b = len(success), min(block, len(success))
+    sums = np.concatenate([[0.0], np.cumsum(success)])
+    block_means = (sums[b:] - sums[:-b]) / b              # every window of b episodes
+    draws = stream(seed, "bootstrap").integers(0, len(block_means), (n_boot, -(-n // b)))
+    boot = 100.0 * block_means[draws].mean(axis=1)
+    return {"top1": 100.0 * float(success.mean()), "n": n,
+            "top1_lo": float(np.percentile(boot, 2.5)), "top1_hi": float(np.percentile(boot, 97.5)),
+            "distinct_cells": len({tuple(c) for c in cells}), "longest_stay": longest}
 
 
 def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False):
@@ -69,55 +106,71 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
                        cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
     ws, places = robot.ws, robot.places
-    rng = stream(cfg.seed, "longterm")
+    rng = stream(cfg.seed, "longterm", cfg.walk)
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)
-    seen = []                                  # training viewpoints (x, y, theta)
+    seen, tree = [], None                      # training viewpoints (x, y, theta)
     rows, path, viewpoints = [], [pose[:2]], []
     t0 = time.perf_counter()
-    n_total = cfg.n_train_episodes + cfg.n_eval_episodes
-    bar = tqdm(range(n_total), desc=f"longterm {cfg.workspace}", disable=not progress)
-    for i in bar:
-        if i == PACE_EPISODES and progress:
-            pace = (time.perf_counter() - t0) / i
-            bar.write(f"longterm {cfg.workspace}: {n_total} episodes on one walk into {out}/; at "
-                      f"the pace of the first {i}, about {pace * n_total / 60:.0f} min in all")
-        training = i < cfg.n_train_episodes
-        if i == cfg.n_train_episodes:
+    n_total = cfg.n_train_episodes + 2 * cfg.n_eval_episodes
+    bar = tqdm(total=n_total, desc=f"longterm {cfg.workspace}", disable=not progress)
+    # (phase, episodes, the planner learns); eval_learning restarts from the end of training
+    phases = (("train", cfg.n_train_episodes, True), ("eval", cfg.n_eval_episodes, False),
+              ("eval_learning", cfg.n_eval_episodes, True))
+    for phase, n_episodes, learn in phases:
+        if phase == "eval":
             seen = np.array(seen)
             tree = cKDTree(seen[:, :2])
-        start_class = int(places.classify(pose)[0])
-        near = "" if training else int(_experienced(pose, seen, tree, cfg))
-        res = robot.episode(pose, "active", rng, episode_index=i, learn=training,
-                            continue_walk=True)
-        if training:
-            for c in res.cycles:
-                visited[c.true_class] = True
-                seen.append(c.pose)
-        moves = res.cycles[:-1]
-        rows.append({"episode": i, "phase": "train" if training else "eval",
-                     "success": int(res.success), "start_class": start_class,
-                     "start_visited": near,
-                     "start_class_visited": int(visited[start_class]) if not training else "",
-                     "distance_m": round(sum(c.forward for c in moves), 4),
-                     "collisions": sum(c.collided for c in moves),
-                     "stuck": sum(c.collided and c.forward < STUCK_M for c in moves),
-                     "stuck_escapes": sum(c.unstuck for c in moves),
-                     "start_x": round(float(res.cycles[0].pose[0]), 3),
-                     "start_y": round(float(res.cycles[0].pose[1]), 3),
-                     "start_theta": round(float(res.cycles[0].pose[2]), 4),
-                     "x": round(float(res.cycles[-1].pose[0]), 3),
-                     "y": round(float(res.cycles[-1].pose[1]), 3),
-                     "theta": round(float(res.cycles[-1].pose[2]), 4),
-                     "position_error_m": round(res.cycles[-1].position_error, 4),
-                     "heading_error_deg": round(res.cycles[-1].heading_error, 3)})
-        path += [c.pose[:2] for c in res.cycles[1:]]
-        viewpoints += [{"episode": i, "x": float(c.pose[0]), "y": float(c.pose[1]),
-                        "theta": float(c.pose[2])} for c in res.cycles]
-        pose = res.cycles[-1].pose
+            branch = (copy.deepcopy(robot.planner), copy.deepcopy(rng), pose.copy(),
+                      robot.blocked)
+        elif phase == "eval_learning":
+            robot.planner, rng, pose, robot.blocked = branch
+        training = phase == "train"
+        for j in range(n_episodes):
+            i = len(rows)                      # the row's number
+            index = j if training else cfg.n_train_episodes + j   # the planner's episode
+            if i == PACE_EPISODES and progress:
+                pace = (time.perf_counter() - t0) / i
+                bar.write(f"longterm {cfg.workspace}: {n_total} episodes on one walk into "
+                          f"{out}/; at the pace of the first {i}, about "
+                          f"{pace * n_total / 60:.0f} min in all")
+            start_class = int(places.classify(pose)[0])
+            near = "" if training else int(_experienced(pose, seen, tree, cfg))
+            res = robot.episode(pose, "active", rng, episode_index=index, learn=learn,
+                                continue_walk=True, greedy=not training)
+            if training:
+                for c in res.cycles:
+                    visited[c.true_class] = True
+                    seen.append(c.pose)
+            moves = res.cycles[:-1]
+            rows.append({"episode": i, "phase": phase,
+                         "success": int(res.success), "start_class": start_class,
+                         "start_visited": near,
+                         "start_class_visited": int(visited[start_class]) if not training
+                         else "",
+                         "distance_m": round(sum(c.forward for c in moves), 4),
+                         "collisions": sum(c.collided for c in moves),
+                         "stuck": sum(c.collided and c.forward < STUCK_M for c in moves),
+                         "stuck_escapes": sum(c.unstuck for c in moves),
+                         "start_x": round(float(res.cycles[0].pose[0]), 3),
+                         "start_y": round(float(res.cycles[0].pose[1]), 3),
+                         "start_theta": round(float(res.cycles[0].pose[2]), 4),
+                         "x": round(float(res.cycles[-1].pose[0]), 3),
+                         "y": round(float(res.cycles[-1].pose[1]), 3),
+                         "theta": round(float(res.cycles[-1].pose[2]), 4),
+                         "position_error_m": round(res.cycles[-1].position_error, 4),
+                         "heading_error_deg": round(res.cycles[-1].heading_error, 3)})
+            if phase != "eval_learning":
+                path += [c.pose[:2] for c in res.cycles[1:]]
+            viewpoints += [{"episode": i, "x": float(c.pose[0]), "y": float(c.pose[1]),
+                            "theta": float(c.pose[2])} for c in res.cycles]
+            pose = res.cycles[-1].pose
+            bar.update()
+    bar.close()
     wall = time.perf_counter() - t0
     trained = [r for r in rows if r["phase"] == "train"]
     ev = [r for r in rows if r["phase"] == "eval"]
+    ev_learning = [r for r in rows if r["phase"] == "eval_learning"]
     pct = lambda rs: 100.0 * float(np.mean([r["success"] for r in rs])) if rs else None
     metrics = {
         "top1": pct(ev),
@@ -135,6 +188,9 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
         "eval_starts_in_visited_classes": sum(r["start_class_visited"] == 1 for r in ev),
         "top1_class_visited": pct([r for r in ev if r["start_class_visited"] == 1]),
         "top1_class_not_visited": pct([r for r in ev if r["start_class_visited"] == 0]),
+        "phases": {name: walk_stats(part, cfg.cell_m, cfg.block, cfg.seed) for name, part in
+                   (("train_last_1000", trained[-1000:]), ("eval", ev),
+                    ("eval_learning", ev_learning))},
         "wall_seconds": wall, "paper": PAPER,
         "pose_error": pose_error_stats([r["position_error_m"] for r in ev],
                                        [r["heading_error_deg"] for r in ev]),
@@ -164,12 +220,24 @@ def markdown(m, cfg):
              f"{m['collisions_per_episode']:.2f} / {m['stuck_per_episode']:.2f}", ""),
             ("median position / heading error", f"{m['pose_error']['position_median_m']:.2f} m"
              f" / {m['pose_error']['heading_median_deg']:.0f} deg", "")]
-    return (f"# Long-term walk on {cfg.workspace}: {cfg.n_train_episodes} training and "
-            f"{cfg.n_eval_episodes} evaluation episodes (wall {m['wall_seconds'] / 60:.1f} min)"
+    names = {"train_last_1000": "training, last 1,000 (learning, epsilon-greedy)",
+             "eval": "evaluation, frozen greedy planner",
+             "eval_learning": "evaluation branch, greedy and still learning"}
+    gap = "\n".join(
+        f"| {names[k]} | {p['top1']:.1f} [{p['top1_lo']:.1f}, {p['top1_hi']:.1f}] | {p['n']} | "
+        f"{p['distinct_cells']} | {p['longest_stay']} |" for k, p in m["phases"].items())
+    return (f"# Long-term walk on {cfg.workspace}, walk {cfg.walk}: {cfg.n_train_episodes} "
+            f"training and {cfg.n_eval_episodes} evaluation episodes (wall "
+            f"{m['wall_seconds'] / 60:.1f} min)"
             "\n\nExperienced start: a training viewpoint within "
             f"{cfg.near_m:g} m and {cfg.near_deg:g} deg (episodes in parentheses).\n\n"
             "| | ours | paper |\n|---|---|---|\n"
-            + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n")
+            + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows) + "\n\n"
+            f"The train/evaluation gap: top-1 (%) with a 95 % moving-block bootstrap interval "
+            f"(blocks of {cfg.block} episodes), episodes, distinct {cfg.cell_m:g} m cells the "
+            "episodes started in, and the longest run of consecutive episodes started in "
+            "one cell.\n\n| phase | top-1 % | episodes | distinct cells | longest stay |\n"
+            "|---|---|---|---|---|\n" + gap + "\n")
 
 
 def main(cfg, runs_root="runs/train", out=None, force=False):
