@@ -1,0 +1,28 @@
+"""The table of random streams (egoloc.streams): no two components share a stream."""
+import itertools
+
+import numpy as np
+import pytest
+
+from egoloc import streams
+
+
+def test_every_component_has_its_own_id():
+    assert len(set(streams.STREAMS.values())) == len(streams.STREAMS)
+
+
+def test_distinct_keys_draw_distinct_streams_trailing_zeros_included():
+    """Every (seed, name, index) of a small grid, indices with trailing zeros too (NumPy's
+    seed sequences ignore those): the first draws of no two keys agree."""
+    indices = [(), (0,), (1,), (0, 0), (0, 1), (1, 0), (2,)]
+    keys = list(itertools.product((0, 1, 2), streams.STREAMS, indices))
+    draws = {tuple(streams.generator(seed, name, *index).integers(0, 2 ** 62, 2))
+             for seed, name, index in keys}
+    assert len(draws) == len(keys)
+    # the plain seed sequences that the table avoids do collide
+    assert np.random.default_rng([0, 1, 0]).random() == np.random.default_rng([0, 1]).random()
+
+
+def test_an_unknown_stream_is_refused_naming_the_known_ones():
+    with pytest.raises(ValueError, match="planner_ties"):
+        streams.generator(0, "planer")
