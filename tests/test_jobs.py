@@ -204,6 +204,14 @@ def test_the_trained_planners_check_is_its_saved_planner_on_the_check_streams(tm
                              episode_index=i).success for i, p in enumerate(starts)]
         assert record["check_top1"][name] == 100.0 * np.mean(won), name
     assert "| sem. histo. | ws806 |" in (out / "planner_check.md").read_text()
+    # the bench's per-decision cost of each planner row: every decision of its episodes timed
+    from egoloc.experiments import bench
+    bench.planner_decisions("ws806", "histogram", str(out), str(tmp_path / "train"),
+                            str(tmp_path / "no-peer"), n_episodes=3, out=str(tmp_path / "b"))
+    timed = json.loads((tmp_path / "b" / "planners.json").read_text())
+    assert sorted(timed) == sorted(["active", "improved", "lookahead", "fixed"])
+    assert all(v["decisions"] == 3 * (TINY.n_cycles - 1) and v["median_ms"] > 0
+               for v in timed.values())
 
 
 def test_the_speedup_formatter_divides_each_backends_wall_time_by_jobs_1s():

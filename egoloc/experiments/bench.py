@@ -384,6 +384,75 @@ def cycle_markdown(c, cfg):
     return "\n".join(lines)
 
 
+class _TimedPlanner:
+    """A planner whose ``act`` calls are timed (seconds in ``seconds``)."""
+
+    def __init__(self, planner):
+        self.planner, self.seconds = planner, []
+
+    def begin_episode(self, episode):
+        self.planner.begin_episode(episode)
+
+    def act(self, scores, episode, greedy=False):
+        t0 = time.perf_counter()
+        action = self.planner.act(scores, episode, greedy)
+        self.seconds.append(time.perf_counter() - t0)
+        return action
+
+
+PLANNER_ROWS = ("active", "improved", "lookahead", "fixed", "peer")
+
+
+def planner_decisions(workspace="ws801", classifier="gcn", table1_dir="runs/table1",
+                      runs_root="runs/train", peer_dir="runs/sb3_peer", n_episodes=200,
+                      out="runs/bench"):
+    """Per-decision cost of each planner of a finished Table 1 run (and of the PPO peer when
+    ``egoloc peer`` saved it), in the robot's loop: ``n_episodes`` episodes per planner
+    (streams bench_starts, bench_episode) after one warm-up episode, each ``act`` timed,
+    and the whole cycle (simulator included). Writes planners.md and planners.json to
+    ``out``; returns the markdown."""
+    from egoloc.experiments import table1
+    from egoloc.experiments.sb3_peer import SB3Planner, model_path
+    cfg = table1.Table1Config.load(os.path.join(table1_dir, "config.json"))
+    robot = table1.robot_of(cfg, workspace, classifier, runs_root)
+    starts = start_poses(robot.ws, n_episodes + 1, cfg.seed, "bench_starts")
+    result = {}
+    for row in PLANNER_ROWS:
+        if row == "peer":
+            path = model_path(peer_dir, workspace, classifier)
+            if not os.path.exists(path):
+                continue
+            from stable_baselines3 import PPO
+            robot.planner = SB3Planner(PPO.load(path, device="cpu"))
+        else:
+            table1._set_planner(robot, row, cfg, table1_dir, workspace, classifier)
+        timed = robot.planner = _TimedPlanner(robot.planner)
+        robot.episode(starts[-1], "active", stream(cfg.seed, "bench_episode", n_episodes))
+        timed.seconds.clear()
+        cycles = []
+        for i in range(n_episodes):
+            res = robot.episode(starts[i], "active", stream(cfg.seed, "bench_episode", i), i)
+            cycles += [sum(c.times.values()) for c in res.cycles]
+        ms = 1000.0 * np.array(timed.seconds)
+        result[row] = {"decisions": len(ms), "median_ms": float(np.median(ms)),
+                       "mean_ms": float(ms.mean()), "p90_ms": float(np.percentile(ms, 90)),
+                       "cycle_median_ms": 1000.0 * float(np.median(cycles))}
+    names = {**table1.ROW_NAMES, "peer": "PPO peer (stable-baselines3)"}
+    md = (f"# Per-decision cost of the planners ({workspace}, {classifier})\n\n"
+          f"{n_episodes} episodes per planner in the robot's loop after a warm-up episode, "
+          f"one process, this machine ({os.cpu_count()} cores); a cycle is one viewpoint "
+          "with its simulator (render, noise), perception, filter and decision.\n\n"
+          + "\n".join(md_table(
+              ["planner", "decisions", "median ms", "mean ms", "90th pct ms",
+               "cycle median ms"],
+              [[names[r], v["decisions"], f"{v['median_ms']:.3f}", f"{v['mean_ms']:.3f}",
+                f"{v['p90_ms']:.3f}", f"{v['cycle_median_ms']:.2f}"]
+               for r, v in result.items()])) + "\n")
+    write_json(os.path.join(out, "planners.json"), result)
+    write_text(os.path.join(out, "planners.md"), md)
+    return md
+
+
 def md_table(headers, rows):
     """Lines of a markdown table."""
     return (["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)] +
@@ -407,6 +476,8 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
           "\n\n![timing](timing.png)\n\n## Components, side by side\n\n"
           + summary_markdown(comp) + "\n")
     write_text(os.path.join(out, "summary.md"), md)
+    if os.path.exists(os.path.join("runs/table1", "config.json")):   # after make reproduce
+        planner_decisions(out=out, runs_root=runs_root)
     return md
 
 

@@ -19,6 +19,7 @@ PUBLISHED = {
     "table1-gcn/single_view.md": "single_view_gcn.md",
     "bench/summary.md": "bench_summary.md",
     "bench/baseline.md": "bench_baseline.md",
+    "bench/planners.md": "bench_planners.md",
     "bench/timing.png": "timing.png",
     "bench/nodes.png": "nodes.png",
     "policy_study/*/study.md": "policy_study_*.md",

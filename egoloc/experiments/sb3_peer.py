@@ -47,17 +47,26 @@ class SB3Planner:
         return int(self.model.predict(np.asarray(scores, np.float32), deterministic=True)[0])
 
 
-def _cell(cfg, ws_name, clf_name, runs_root):
-    """Train PPO for one cell and play the test episodes; returns the successes (n,) bool
-    and the seconds of training and of the test episodes."""
+def model_path(out, ws_name, clf_name):
+    """Where ``egoloc peer`` saves the PPO policy of (workspace, classifier)."""
+    from egoloc.workspace.frames import key
+    return os.path.join(out, "models", f"{key(ws_name)}-{clf_name}.zip")
+
+
+def _cell(cfg, ws_name, clf_name, runs_root, out):
+    """Train PPO for one cell, save it under ``out`` and play the test episodes; returns the
+    successes (n,) bool and the seconds of training and of the test episodes."""
     from stable_baselines3 import PPO
     from egoloc.env import ActiveLocalizationEnv
     from egoloc.experiments.table1 import robot_of, test_episode
+    from egoloc.fileio import atomic
     t0 = time.perf_counter()
     env = ActiveLocalizationEnv(robot=robot_of(cfg, ws_name, clf_name, runs_root),
                                 obs_dtype=np.float32, seed=cfg.seed)
     model = PPO("MlpPolicy", env, seed=cfg.seed, verbose=0, device="cpu", **PPO_PARAMS)
     model.learn(total_timesteps=cfg.n_train_episodes * (cfg.n_cycles - 1))
+    with atomic(model_path(out, ws_name, clf_name)) as tmp:
+        model.save(tmp)
     t1 = time.perf_counter()
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
     robot.planner = SB3Planner(model)
@@ -79,8 +88,8 @@ def _table1_successes(table1_dir):
 
 
 def run(config=PeerConfig(), out="runs/sb3_peer", runner=None):
-    """Every cell of the Table 1 run in ``config.table1``; writes peer.json and peer.md to
-    ``out`` and returns peer.md's text."""
+    """Every cell of the Table 1 run in ``config.table1``; writes peer.json, peer.md and the
+    policies (``models/WS-CLF.zip``, SB3's format) to ``out``; returns peer.md's text."""
     from egoloc.experiments.table1 import Table1Config
     from egoloc.jobs import Runner
     path = os.path.join(config.table1, "config.json")
@@ -91,7 +100,7 @@ def run(config=PeerConfig(), out="runs/sb3_peer", runner=None):
     cells = [(ws, clf) for clf in cfg.classifiers for ws in cfg.workspaces]
     runner = runner or Runner()
     t0 = time.perf_counter()
-    done = runner.map(_cell, [(cfg, ws, clf, config.runs_root)
+    done = runner.map(_cell, [(cfg, ws, clf, config.runs_root, out)
                               for ws, clf in cells], desc="PPO cells",
                       name=lambda job: f"({job[1]}, {job[2]})")
     result = {}
