@@ -168,8 +168,9 @@ def test_held_out_scores_come_from_the_other_folds(synthetic_places):
 
 
 def test_look_ahead_localises_better_than_random_actions(presets):
-    """ws806, a histogram classifier fit on 3,000 perceived views, the planner's map from
-    held-out scores of those views; 200 paired episodes (own streams), 4 cycles of Table 1's
+    """ws806, a 1-NN histogram classifier (``"nearest"``: this test's size was set with it;
+    the logistic default gains +2.5 points here, not asserted) fit on 3,000 perceived views,
+    the planner's map from held-out scores of those views; 200 paired episodes (own streams), 4 cycles of Table 1's
     actions, 2,000 particles. With 9 views per class the map is sparse and the gain a few
     points: the margin is asserted, the paired McNemar p (reported by a failure) is not
     expected below 0.05 at this size (the validation runs at 20,000 views are)."""
@@ -182,7 +183,7 @@ def test_look_ahead_localises_better_than_random_actions(presets):
     y = places.classify(poses)
 
     def fit(m, labels):
-        return HistogramClassifier(places.n_classes).fit(m, labels)
+        return HistogramClassifier(places.n_classes, "nearest").fit(m, labels)
 
     clf = fit(maps, y)
     planner = LookAheadPlanner.build(ws, places, clf, poses, maps, TABLE1_ACTIONS,
