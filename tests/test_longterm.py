@@ -90,3 +90,27 @@ def test_the_block_bootstrap_widens_for_a_walk_that_stays_put():
     lo, hi = wilson(500, 1000)
     assert stuck["top1_hi"] - stuck["top1_lo"] > 2.5 * 100 * (hi - lo)
     assert 0.6 < (iid["top1_hi"] - iid["top1_lo"]) / (100 * (hi - lo)) < 1.6
+
+
+def test_the_walks_table_recounts_each_phase_from_the_episode_rows(presets, perceived_histogram,
+                                                                    tmp_path):
+    ws = presets["ws806"]
+    _, clf = perceived_histogram(ws, 300)
+    path = classifiers.model_path("ws806", "histogram", root=str(tmp_path / "train"))
+    os.makedirs(os.path.dirname(path))
+    clf.save(path, classifiers.provenance("ws806", "grid", "none"))
+    folders = []
+    for walk in (0, 1):
+        cfg = longterm.LongtermConfig("ws806", "histogram", n_train_episodes=20,
+                                      n_eval_episodes=10, n_particles=300, walk=walk)
+        folders.append(str(tmp_path / f"walk{walk}"))
+        longterm.run(cfg, out=folders[-1], runs_root=str(tmp_path / "train"), progress=False)
+    text = longterm.walks(folders, str(tmp_path / "walks.md"))
+    for folder, line in zip(folders, text.strip().splitlines()[-2:]):
+        rows = list(csv.DictReader(open(os.path.join(folder, "episodes.csv"))))
+        top = {ph: 100.0 * np.mean([int(r["success"]) for r in rows if r["phase"] == ph])
+               for ph in ("train", "eval", "eval_learning")}
+        cells = line.strip("| ").split(" | ")
+        assert cells[4] == f"{top['train'] - top['eval']:+.1f}"
+        assert cells[5] == f"{top['eval_learning'] - top['eval']:+.1f}"
+    assert text.count("\n| 0 |") == 1 and text.count("\n| 1 |") == 1

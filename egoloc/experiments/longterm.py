@@ -240,6 +240,37 @@ def markdown(m, cfg):
             "|---|---|---|---|---|\n" + gap + "\n")
 
 
+def walks(dirs, out="runs/longterm/walks.md"):
+    """One table of several finished walks (their folders ``dirs``): per walk its training,
+    frozen and learning evaluation top-1 with their bootstrap intervals, training minus
+    frozen evaluation, learning minus frozen evaluation (points), the distance walked in
+    training and the frozen evaluation's distinct start cells. Writes ``out``; returns it."""
+    import json
+    from egoloc.fileio import ArtifactError
+    lines = ["| walk | training, last 1,000 | evaluation, frozen | evaluation, still learning "
+             "| training - frozen | learning - frozen | distance walked in training (m) | "
+             "evaluation start cells (frozen) |", "|---|---|---|---|---|---|---|---|"]
+    for folder in dirs:
+        try:
+            with open(os.path.join(folder, "metrics.json")) as f:
+                m = json.load(f)
+            with open(os.path.join(folder, "config.json")) as f:
+                walk = json.load(f).get("walk", 0)
+            tr, ev, el = (m["phases"][k] for k in ("train_last_1000", "eval", "eval_learning"))
+        except (OSError, ValueError, KeyError) as e:
+            raise ArtifactError(f"{folder} holds no finished walk of this version "
+                                f"({type(e).__name__}); run `egoloc longterm` into it") from None
+        band = lambda p: f"{p['top1']:.1f} [{p['top1_lo']:.1f}, {p['top1_hi']:.1f}]"
+        lines.append(f"| {walk} | {band(tr)} | {band(ev)} | {band(el)} | "
+                     f"{tr['top1'] - ev['top1']:+.1f} | {el['top1'] - ev['top1']:+.1f} | "
+                     f"{m['distance_m']:.1f} | {ev['distinct_cells']} |")
+    text = ("# Long walks: the train/evaluation gap per walk\n\nTop-1 (%) with 95 % "
+            "moving-block bootstrap intervals; differences in points.\n\n"
+            + "\n".join(lines) + "\n")
+    write_text(out, text)
+    return text
+
+
 def main(cfg, runs_root="runs/train", out=None, force=False):
     """``egoloc longterm``: ``run``, then one line of its figures beside the paper's."""
     out = out or default_out(cfg)

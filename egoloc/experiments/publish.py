@@ -15,8 +15,6 @@ PUBLISHED = {
     "table1/single_view.md": "single_view.md",
     "table1/planner_check.md": "planner_check.md",
     "sb3_peer/peer.md": "sb3_peer.md",
-    "table1-gcn/table1.md": "table1_gcn.md",          # Table 1's GCN rows run alone
-    "table1-gcn/single_view.md": "single_view_gcn.md",
     "bench/summary.md": "bench_summary.md",
     "bench/baseline.md": "bench_baseline.md",
     "bench/planners.md": "bench_planners.md",
@@ -24,6 +22,7 @@ PUBLISHED = {
     "bench/nodes.png": "nodes.png",
     "policy_study/*/study.md": "policy_study_*.md",
     "longterm/*/longterm.md": "longterm_*.md",
+    "longterm/walks.md": "longterm_walks.md",
     "longterm/*/path.png": "longterm_path_*.png",
     "kidnap/*/kidnap.md": "kidnap_*.md",
     "kidnap/*/recovery.png": "kidnap_recovery_*.png",

@@ -566,22 +566,27 @@ def check_markdown(extra, config):
 def single_view_markdown(extra, config):
     """The classifiers of a run on their single test views (``egoloc train``'s metrics):
     top-1 / top-5 per workspace and classifier, the histogram's top-1 as a share of the
-    GCN's, and the best fixed action chosen on validation episodes."""
+    GCN's beside the paper's share (its single-view row), and the best fixed action chosen
+    on validation episodes."""
     by = {(m["workspace"], m["classifier"]): m for m in extra["classifiers"]}
+    both = set(config.classifiers) >= {"gcn", "histogram"}
     lines = ["| workspace | classes | training views | " + " | ".join(
         f"{c} top-1 / top-5 %" for c in config.classifiers)
-        + (" | histogram / GCN top-1 |" if set(config.classifiers) >= {"gcn", "histogram"}
-           else " |"),
-        "|---|---|---|" + "---|" * len(config.classifiers)
-        + ("---|" if set(config.classifiers) >= {"gcn", "histogram"} else "")]
+        + (" | histogram / GCN top-1 | the paper's |" if both else " |"),
+        "|---|---|---|" + "---|" * len(config.classifiers) + ("---|---|" if both else "")]
     for ws in config.workspaces:
         ms = [by.get((ws, c)) for c in config.classifiers]
         first = next(m for m in ms if m)
         cells = [f"{100 * m['top1']:.1f} / {100 * m['top5']:.1f}" if m else "-" for m in ms]
         ratio = ""
-        if set(config.classifiers) >= {"gcn", "histogram"}:
+        if both:
             g, h = by.get((ws, "gcn")), by.get((ws, "histogram"))
             ratio = f" {h['top1'] / g['top1']:.2f} |" if g and h and g["top1"] else " - |"
+            paper = ((PAPER["histogram", "single"][WORKSPACES.index(ws)],
+                      PAPER["gcn", "single"][WORKSPACES.index(ws)]) if ws in WORKSPACES
+                     else (None, None))
+            ratio += (f" {paper[0] / paper[1]:.2f} ({paper[0]} / {paper[1]}) |"
+                      if None not in paper else " N/A |")
         lines.append(f"| {ws} | {first['n_classes']} | {first['n_train']:,} | "
                      + " | ".join(cells) + " |" + ratio)
     fixed = extra.get("best_fixed") or []
@@ -625,7 +630,7 @@ def rebuild(out="runs/table1"):
                             timing["wall_seconds"], old.get("version"), timing["jobs"],
                             timing["runner"])
     if "phases" in timing:
-        _write_timing(out, timing["phases"], timing["wall_seconds"])
+        _write_timing(out, timing["phases"])
     return metrics
 
 
@@ -753,7 +758,7 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True):
         _add_phase(phases, "test episodes", job[1], cpu)
     phases["test episodes"]["wall_seconds"] = time.perf_counter() - t_round
     for p, (_, out, _, _) in enumerate(plans):   # the pool's phases, once all have run
-        _write_timing(out, phases, time.perf_counter() - t0)
+        _write_timing(out, phases)
     return metrics
 
 
@@ -813,8 +818,9 @@ def phases_markdown(phases, wall_s):
     return "\n".join(lines)
 
 
-def _write_timing(out, phases, wall_s):
-    """The phase table into ``out``: timing.json's "phases" and timing.md."""
+def _write_timing(out, phases):
+    """The phase table into ``out``: timing.json's "phases" and timing.md, whose whole-run
+    wall time is timing.json's (the run's, to its outputs)."""
     path = os.path.join(out, "timing.json")
     with open(path) as f:
         timing = json.load(f)
@@ -822,7 +828,7 @@ def _write_timing(out, phases, wall_s):
     write_text(os.path.join(out, "timing.md"),
                "# Where the time went\n\nCPU seconds of every job (all its threads) per phase "
                "and preset, and wall seconds per phase, from timing.json.\n\n"
-               + phases_markdown(phases, wall_s) + "\n")
+               + phases_markdown(phases, timing["wall_seconds"]) + "\n")
 
 
 def _write_run(plan, test_blocks, clf_metrics, planners, wall_s, pooled, runner):
