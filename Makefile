@@ -24,10 +24,11 @@ venv: .venv/.installed
 
 # pytest exit code 5 means "no tests collected": not a failure for an empty selection.
 # -n: one pytest worker per core (pytest-xdist); the Numba cache is shared between them.
-# One thread per worker (torch, OpenMP, BLAS, Numba): each worker's threads would otherwise
-# spin against the other workers' on every core.
+# One torch / OpenMP / BLAS thread per worker: each worker's threads would otherwise spin
+# against the other workers' on every core. Numba keeps its threads, so the tests that
+# compare job runners still run its kernels on different thread counts.
 TEST_WORKERS ?= auto
-ONE_THREAD := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 NUMBA_NUM_THREADS=1
+ONE_THREAD := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 test: venv
 	$(ONE_THREAD) $(PY) -m pytest -q -n $(TEST_WORKERS) tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
