@@ -97,8 +97,15 @@ def test_save_load_round_trip_and_a_damaged_file_is_refused(tmp_path):
     path = tmp_path / "p.npz"
     planner.save(path, {"workspace": "toy"})
     back = ImprovedPlanner.load(path, {"workspace": "toy"})
+    assert back.get_params() == planner.get_params() and len(back.models) == 2
     for scores in rng.random((20, 6)):
-        np.testing.assert_array_equal(back.q_values(scores, [1]), planner.q_values(scores, [1]))
+        for taken in ([], [1]):                  # every decision's model
+            np.testing.assert_array_equal(back.q_values(scores, taken),
+                                          planner.q_values(scores, taken))
+    episodes = rng.random((30, 2, 6))
+    acted = [[(p.begin_episode(i), [p.act(s, i) for s in ep])[1] for i, ep in
+              enumerate(episodes)] for p in (planner, back)]
+    assert acted[0] == acted[1]
     with pytest.raises(ArtifactError):
         ImprovedPlanner.load(path, {"workspace": "other"})
     raw = bytearray(path.read_bytes())

@@ -33,6 +33,9 @@ def test_the_walk_measures_what_it_names(presets, perceived_histogram, tmp_path)
         if i != 41:              # learning branch (42..53) starts from training's end
             assert by_episode[i + 1][0] == by_episode[i][-1]
     assert by_episode[42][0] == by_episode[29][-1]
+    # the branch restarts from training's end with the same random stream and planner: its
+    # first episode's first move is the frozen evaluation's
+    assert by_episode[42][:2] == by_episode[30][:2]
     assert [r["phase"] for r in rows] == ["train"] * 30 + ["eval"] * 12 + ["eval_learning"] * 12
     train_views = [p for i in range(30) for p in by_episode[i]]
     # distance: the drives of the training episodes, viewpoint to viewpoint

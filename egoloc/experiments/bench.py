@@ -410,14 +410,18 @@ def planner_decisions(workspace="ws801", classifier="gcn", table1_dir="runs/tabl
     ``egoloc peer`` saved it), in the robot's loop: ``n_episodes`` episodes per planner
     (streams bench_starts, bench_episode) after one warm-up episode, each ``act`` timed,
     and the whole cycle (simulator included). Writes planners.md and planners.json to
-    ``out``; returns the markdown."""
+    ``out``; returns the markdown (None when the run has no such cell)."""
     from egoloc.experiments import table1
     from egoloc.experiments.sb3_peer import SB3Planner, model_path
     cfg = table1.Table1Config.load(os.path.join(table1_dir, "config.json"))
+    if workspace not in cfg.workspaces or classifier not in cfg.classifiers:
+        return None                    # the run has no such cell
     robot = table1.robot_of(cfg, workspace, classifier, runs_root)
     starts = start_poses(robot.ws, n_episodes + 1, cfg.seed, "bench_starts")
     result = {}
     for row in PLANNER_ROWS:
+        if row != "peer" and row not in cfg.modes:
+            continue
         if row == "peer":
             path = model_path(peer_dir, workspace, classifier)
             if not os.path.exists(path):

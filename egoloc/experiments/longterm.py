@@ -73,7 +73,8 @@ def default_out(cfg):
 
 def walk_stats(rows, cell_m, block, seed=0, n_boot=2000):
     """Of consecutive episodes ``rows`` (success, start_x, start_y): top-1 (%), its 95 %
-    moving-block bootstrap interval (blocks of ``block`` episodes, ``n_boot`` resamples from
+    moving-block bootstrap interval (blocks of ``block`` episodes, at most a quarter of
+    them, ``n_boot`` resamples from
     stream "bootstrap"), the number of distinct ``cell_m`` cells they started in and the
     longest run of consecutive episodes started in one cell."""
     success = np.array([float(r["success"]) for r in rows])
@@ -83,7 +84,8 @@ def walk_stats(rows, cell_m, block, seed=0, n_boot=2000):
     for a, b in zip(cells, cells[1:]):
         run = run + 1 if (a == b).all() else 1
         longest = max(longest, run)
-    n, b = len(success), min(block, len(success))
+    n = len(success)
+    b = min(block, max(1, n // 4))       # at least four blocks' worth of windows
     sums = np.concatenate([[0.0], np.cumsum(success)])
     block_means = (sums[b:] - sums[:-b]) / b              # every window of b episodes
     draws = stream(seed, "bootstrap").integers(0, len(block_means), (n_boot, -(-n // b)))
@@ -216,7 +218,7 @@ def markdown(m, cfg):
             ("training top-1 %, last 1,000 episodes", f(m["train_top1_last_1000"]), ""),
             ("distance walked in training (m)", f"{m['distance_m']:.1f}", PAPER["distance_m"]),
             ("place classes visited", f"{m['classes_visited']} of {m['n_classes']}", ""),
-            ("collisions / stuck per episode",
+            ("collisions / stuck per episode (every phase)",
              f"{m['collisions_per_episode']:.2f} / {m['stuck_per_episode']:.2f}", ""),
             ("median position / heading error", f"{m['pose_error']['position_median_m']:.2f} m"
              f" / {m['pose_error']['heading_median_deg']:.0f} deg", "")]

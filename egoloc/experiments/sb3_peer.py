@@ -53,16 +53,20 @@ def model_path(out, ws_name, clf_name):
     return os.path.join(out, "models", f"{key(ws_name)}-{clf_name}.zip")
 
 
-def _cell(cfg, ws_name, clf_name, runs_root, out):
+def _cell(cfg, ws_name, clf_name, runs_root, table1_dir, out):
     """Train PPO for one cell, save it under ``out`` and play the test episodes; returns the
-    successes (n,) bool and the seconds of training and of the test episodes."""
+    successes (n,) bool and the seconds of training and of the test episodes. The classifier
+    under ``runs_root`` must be the one the Table 1 run in ``table1_dir`` used (its NNQL
+    planner's provenance says so), else ArtifactError."""
     from stable_baselines3 import PPO
     from egoloc.env import ActiveLocalizationEnv
+    from egoloc.experiments.common import load_planner
     from egoloc.experiments.table1 import robot_of, test_episode
     from egoloc.fileio import atomic
     t0 = time.perf_counter()
-    env = ActiveLocalizationEnv(robot=robot_of(cfg, ws_name, clf_name, runs_root),
-                                obs_dtype=np.float32, seed=cfg.seed)
+    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    load_planner(table1_dir, ws_name, clf_name, robot.classifier)   # the run's classifier?
+    env = ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32, seed=cfg.seed)
     model = PPO("MlpPolicy", env, seed=cfg.seed, verbose=0, device="cpu", **PPO_PARAMS)
     model.learn(total_timesteps=cfg.n_train_episodes * (cfg.n_cycles - 1))
     with atomic(model_path(out, ws_name, clf_name)) as tmp:
@@ -100,7 +104,7 @@ def run(config=PeerConfig(), out="runs/sb3_peer", runner=None):
     cells = [(ws, clf) for clf in cfg.classifiers for ws in cfg.workspaces]
     runner = runner or Runner()
     t0 = time.perf_counter()
-    done = runner.map(_cell, [(cfg, ws, clf, config.runs_root, out)
+    done = runner.map(_cell, [(cfg, ws, clf, config.runs_root, config.table1, out)
                               for ws, clf in cells], desc="PPO cells",
                       name=lambda job: f"({job[1]}, {job[2]})")
     result = {}
@@ -109,9 +113,13 @@ def run(config=PeerConfig(), out="runs/sb3_peer", runner=None):
         cell = {"top1": 100.0 * success.mean(), "lo": 100.0 * lo, "hi": 100.0 * hi,
                 "n": len(success), "train_seconds": train_s, "test_seconds": test_s}
         for mode in AGAINST:
-            if (other := rows.get((clf, ws, mode))) is not None and len(other) == len(success):
-                cell[f"vs_{mode}"] = {"difference": 100.0 * (success.mean() - other.mean()),
-                                      "mcnemar_p": mcnemar_p(success, other)}
+            if (other := rows.get((clf, ws, mode))) is None:
+                continue                       # a run without that row
+            if len(other) != len(success):
+                raise ValueError(f"{config.table1}/episodes.csv has {len(other)} {mode} "
+                                 f"episodes of {ws} {clf}, the peer played {len(success)}")
+            cell[f"vs_{mode}"] = {"difference": 100.0 * (success.mean() - other.mean()),
+                                  "mcnemar_p": mcnemar_p(success, other)}
         result.setdefault(clf, {})[ws] = cell
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "peer.json"),

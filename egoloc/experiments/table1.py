@@ -281,6 +281,15 @@ def improved_path(table1_dir, ws_name, clf_name):
 IMPROVED_SETTINGS = PLANNER_SETTINGS + ("n_val_episodes", "n_check_episodes")
 
 
+def _improved_expect(cfg, ws_name, clf):
+    """What a saved trained planner must carry: the classifier, versions, the run's settings
+    and the planner's own (margin, tree parameters)."""
+    from egoloc.planners.improved import MARGIN, MODEL_PARAMS
+    return {**planner_provenance(ws_name, clf),
+            "settings": {k: getattr(cfg, k) for k in IMPROVED_SETTINGS},
+            "model": {"margin": MARGIN, **MODEL_PARAMS}}
+
+
 def _validation_success(robot, cfg, start_stream, episode_stream, n, mode="active"):
     """(n,) bool: ``robot`` in ``mode`` on n validation episodes of the two streams."""
     starts = start_poses(robot.ws, n, cfg.seed, start_stream)
@@ -302,17 +311,17 @@ def _improved_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
     from egoloc.planners.improved import ImprovedPlanner, PlaceTable
     fixed = _fixed_job(cfg, ws_name, clf_name, runs_root, out, rebuild)[0]
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
-    settings = {k: getattr(cfg, k) for k in IMPROVED_SETTINGS}
-    expect = {**planner_provenance(ws_name, robot.classifier), "settings": settings}
+    expect = _improved_expect(cfg, ws_name, robot.classifier)
     path = improved_path(out, ws_name, clf_name)
     if os.path.exists(path):
         try:
             saved = ImprovedPlanner.load(path, expect)
             with open(path.removesuffix(".npz") + ".json") as f:
                 record = json.load(f)
-            if record.get("checksum") == saved.checksum_:
-                return record, {"workspace": ws_name, "classifier": clf_name,
-                                "train_seconds": record["seconds"], "reused": True}
+            if record.get("checksum") != saved.checksum_:
+                raise ArtifactError(f"{path}'s check record is of another planner")
+            return record, {"workspace": ws_name, "classifier": clf_name,
+                            "train_seconds": record["seconds"], "reused": True}
         except (ArtifactError, OSError, ValueError, KeyError) as e:
             rebuild_or_refuse("trained planner", e if isinstance(e, ArtifactError) else
                               ArtifactError(f"{path} has no check record"), rebuild)
@@ -353,10 +362,8 @@ def _set_planner(robot, mode, cfg, table1_dir, ws_name, clf_name):
         robot.planner = load_planner(table1_dir, ws_name, clf_name, robot.classifier)
     elif mode == "improved":
         from egoloc.planners.improved import ImprovedPlanner
-        robot.planner = ImprovedPlanner.load(
-            improved_path(table1_dir, ws_name, clf_name),
-            {**planner_provenance(ws_name, robot.classifier),
-             "settings": {k: getattr(cfg, k) for k in IMPROVED_SETTINGS}})
+        robot.planner = ImprovedPlanner.load(improved_path(table1_dir, ws_name, clf_name),
+                                             _improved_expect(cfg, ws_name, robot.classifier))
     elif mode == "lookahead":
         from egoloc.planners.lookahead import LookAheadPlanner
         robot.planner = LookAheadPlanner.load(

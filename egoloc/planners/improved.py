@@ -24,6 +24,13 @@ classes and the classifier's training poses):
   episode's views already looked along;
 - the previous action (none at the first decision) and the candidate action, one-hot.
 
+Known limitations (found in review, not yet fixed: fixing them changes every trained
+planner). The model of decision t learns only from episodes that took b before t, so within
+it the previous action and the seen quarter turns are constant: they carry no information,
+and after the planner has left b once, its later decisions are scored as if b had been
+followed. ``collect`` stores the scores as float32 while ``act`` reads the filter's float64,
+so a near-tie of scores can count differently in the tie feature.
+
 Fit. One gradient-boosted tree model (scikit-learn's ``HistGradientBoostingRegressor``, one
 thread, seeded) per decision index regresses the outcome of the episodes whose deviation (or
 none) fell there. Its trees are kept as arrays (``Trees``) and evaluated by a Numba kernel,
@@ -185,14 +192,6 @@ def _predict(rows, feature, threshold, left, right, value, start, baseline, out)
                                    else right[node])
             total += value[node]
         out[i] = total
-
-
-def seen_turns(rotations_deg, actions, t):
-    """(n, t + 1) headings of views 0..t relative to view t's (deg), for episodes whose
-    actions (n, >= t) turned by ``rotations_deg`` (A,) each."""
-    rot = np.asarray(rotations_deg, np.float64)[np.asarray(actions, np.int64)[:, :t]]
-    after = np.cumsum(rot[:, ::-1], axis=1)[:, ::-1] if t else rot
-    return np.column_stack([-after, np.zeros(len(rot))])
 
 
 def seen_turns(rotations_deg, actions, t):
