@@ -134,7 +134,7 @@ def run(config=PeerConfig(), out="runs/sb3_peer", runner=None):
 
 def markdown(result, cfg):
     """The peer's top-1 per cell and its paired differences against Table 1's rows."""
-    names = {"gcn": "GCN", "histogram": "sem. histo."}
+    from egoloc.experiments.table1 import CLASSIFIER_NAMES as names
     lines = ["# The deep-RL peer: stable-baselines3 PPO on Table 1's test episodes", "",
              f"PPO (MlpPolicy, n_steps {PPO_PARAMS['n_steps']}, batch "
              f"{PPO_PARAMS['batch_size']}, seed {cfg.seed}) trained for "

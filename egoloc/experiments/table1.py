@@ -39,6 +39,7 @@ MODES = ("active", "improved", "lookahead", "fixed", "passive", "single")
 ROW_NAMES = {"active": "active (paper NNQL)", "improved": "trained (improves best fixed)",
              "lookahead": "look-ahead planner", "fixed": "best fixed action",
              "passive": "passive (random actions)", "single": "single view"}
+CLASSIFIER_NAMES = {"gcn": "GCN", "histogram": "sem. histo."}   # as the paper's Table 1
 ROBOT_MODE = {"improved": "active", "lookahead": "active", "fixed": "active"}  # planner acts
 
 
@@ -258,13 +259,11 @@ def _fixed_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
             rebuild_or_refuse("best fixed policy", ArtifactError(
                 f"{path} is damaged ({type(e).__name__})"), rebuild)
     t0 = time.perf_counter()
-    starts = start_poses(robot.ws, cfg.n_val_episodes, cfg.seed, "val_starts")
     top1 = []
     for action in range(len(TABLE1_ACTIONS)):
         robot.planner = FixedAction(action)
-        top1.append(100.0 * np.mean([
-            robot.episode(pose, "active", stream(cfg.seed, "val_episode", i),
-                          episode_index=i).success for i, pose in enumerate(starts)]))
+        top1.append(100.0 * np.mean(_validation_success(robot, cfg, "val_starts", "val_episode",
+                                                        cfg.n_val_episodes)))
     best = greedy_action(np.array(top1), stream(cfg.seed, "fixed_choice"))
     record = {**expect, "workspace": ws_name, "classifier": clf_name, "action": best,
               "val_top1": top1, "seconds": time.perf_counter() - t0}
@@ -462,7 +461,7 @@ def tests_markdown(tests, config):
                      if (t := tests.get(clf, {}).get(ws, {}).get(key)) else "-"
                      for ws in config.workspaces]
             if any(c != "-" for c in cells):
-                lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | {a_mode} - "
+                lines.append(f"| {CLASSIFIER_NAMES[clf]} | {a_mode} - "
                              f"{b_mode} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -482,7 +481,7 @@ def table_markdown(metrics, config):
                 ours = f"**{m['top1']:.1f}** [{m['lo']:.1f}, {m['hi']:.1f}]" if m else "-"
                 cells.append(ours + (f" (paper {paper})" if paper is not None else
                                      " (paper N/A)" if (clf, mode) in PAPER else ""))
-            name = "GCN" if clf == "gcn" else "sem. histo."
+            name = CLASSIFIER_NAMES[clf]
             lines.append(f"| {name} | {ROW_NAMES[mode]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -500,7 +499,7 @@ def pose_markdown(metrics, config):
                 m = metrics.get(clf, {}).get(mode, {}).get(ws, {})
                 cells.append(f"{m['position_median_m']:.2f} m / {m['heading_median_deg']:.0f} "
                              f"deg / {m['within_pct']:.1f} %" if "within_pct" in m else "-")
-            lines.append(f"| {'GCN' if clf == 'gcn' else 'sem. histo.'} | {mode} | "
+            lines.append(f"| {CLASSIFIER_NAMES[clf]} | {mode} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -562,7 +561,7 @@ def check_markdown(extra, config):
     for r in extra["improved_check"]:
         top, p = r["check_top1"], r["check_p"]
         lines.append(
-            f"| {'GCN' if r['classifier'] == 'gcn' else 'sem. histo.'} | {r['workspace']} | "
+            f"| {CLASSIFIER_NAMES[r['classifier']]} | {r['workspace']} | "
             f"{r['base_action']} {TABLE1_ACTIONS[r['base_action']]} | {top['improved']:.1f} | "
             f"{top['fixed']:.1f} | {top['passive']:.1f} | "
             f"{top['improved'] - top['fixed']:+.1f} (p = {p['improved_vs_fixed']:.2g}) | "
