@@ -13,8 +13,9 @@ results. Backends:
   ``EGOLOC_SCHEDULER`` when neither is given) names a running Dask scheduler; the same jobs
   are submitted to it.
 
-Threads: every job runs torch and BLAS on one thread (so sums are added in one order and
-results do not depend on the number of jobs) and Numba on cores // jobs threads locally, one
+Threads: every job runs torch, BLAS and the OpenMP pools of other libraries (scikit-learn's)
+on one thread (so sums are added in one order, results do not depend on the number of jobs,
+and two jobs never oversubscribe the cores) and Numba on cores // jobs threads locally, one
 on Dask (whose workers run as many tasks at once as they have threads); Numba's parallel
 kernels give the same results on any number of threads. With no more jobs than cores, jobs x
 threads never exceed the cores. A worker that dies fails the run with a message naming the
@@ -85,7 +86,7 @@ def _call(fn, args, numba_threads):
     set_threads(numba_threads)
     _in_job = True
     try:
-        with threadpool_limits(1, user_api="blas"):
+        with threadpool_limits(1):         # BLAS and OpenMP; Numba's own threads are kept
             wall, cpu = time.perf_counter(), time.process_time()
             result = fn(*args)
             return result, time.perf_counter() - wall, time.process_time() - cpu

@@ -4,8 +4,8 @@ import pytest
 from scipy.stats import chisquare
 
 from egoloc.fileio import ArtifactError
-from egoloc.planners.improved import (ImprovedPlanner, PlaceTable, Trees, _Deviation, design,
-                                      seen_turns)
+from egoloc.planners.improved import (PREFIX_BASE, ImprovedPlanner, PlaceTable, Trees,
+                                      _Deviation, design, seen_turns)
 
 ACTIONS = ((0.0, 0.0), (90.0, 0.0), (-90.0, 0.0))
 
@@ -32,25 +32,36 @@ def test_seen_turns_match_a_plain_walk():
             np.testing.assert_allclose(got[i], headings - headings[-1])
 
 
-def test_the_behaviour_leaves_the_base_once_uniformly_and_replays():
-    def play(seed, n):
-        behaviour = _Deviation(3, 1, 3, seed)
-        for i in range(n):
-            behaviour.begin_episode(i)
-            for _ in range(3):
-                behaviour.act(np.zeros(4), i)
-        return np.array(behaviour.actions)
+def _play(seed, n, n_actions=3, base=1, n_decisions=3):
+    behaviour = _Deviation(n_actions, base, n_decisions, seed)
+    for i in range(n):
+        behaviour.begin_episode(i)
+        for _ in range(n_decisions + 1):          # an episode's last view asks nothing, but
+            behaviour.act(np.zeros(4), i)         # one more act must still give the base
+    return np.array(behaviour.actions), np.array(behaviour.taus)
 
-    actions = play(0, 9000)
-    off = actions != 1
-    assert off.sum(axis=1).max() == 1                  # one deviation at most
-    taus = np.array([behaviour_tau for behaviour_tau in range(3)])
-    counts = [[np.sum(off[:, t] & (actions[:, t] == a)) for a in (0, 2)] for t in taus]
-    # each (decision, other action) is 1/9 of the episodes; the base at tau is 3/9 in all
-    assert chisquare(np.ravel(counts) + 0.0).pvalue > 1e-3
-    assert abs((~off).all(axis=1).mean() - 1 / 3) < 0.02
-    np.testing.assert_array_equal(actions[:100], play(0, 100))
-    assert not np.array_equal(actions[:100], play(1, 100))
+
+def test_the_behaviour_deviates_uniformly_after_a_random_prefix_and_replays():
+    actions, tau = _play(0, 12000)
+    rows = np.arange(len(tau))
+    # tau uniform over the decisions; the action at tau uniform over the actions
+    assert chisquare(np.bincount(tau, minlength=3) + 0.0).pvalue > 1e-3
+    at_tau = actions[rows, tau]
+    assert chisquare(np.bincount(tau * 3 + at_tau, minlength=9) + 0.0).pvalue > 1e-3
+    # after tau the base action, always
+    after = np.arange(4) > tau[:, None]
+    assert np.all(actions[after] == 1)
+    # before tau: the base with probability PREFIX_BASE + (1 - PREFIX_BASE) / A, the other
+    # actions equally often, so that the previous action varies at every later decision
+    before = actions[np.arange(4) < tau[:, None]]
+    counts = np.bincount(before, minlength=3)
+    p_base = PREFIX_BASE + (1 - PREFIX_BASE) / 3
+    expected = len(before) * np.array([(1 - p_base) / 2, p_base, (1 - p_base) / 2])
+    assert chisquare(counts, expected).pvalue > 1e-3
+    again, tau_again = _play(0, 100)
+    np.testing.assert_array_equal(actions[:100], again)
+    np.testing.assert_array_equal(tau[:100], tau_again)
+    assert not np.array_equal(actions[:100], _play(1, 100)[0])
 
 
 def _planted(n, rng, base=0):
@@ -59,9 +70,19 @@ def _planted(n, rng, base=0):
     states = rng.random((n, 2, 6))
     tau, dev = rng.integers(0, 2, n), rng.integers(0, 3, n)
     actions = np.full((n, 2), base)
+    prefix = (tau == 1) & (rng.random(n) < 0.5)
+    actions[prefix, 0] = rng.integers(0, 3, prefix.sum())
     actions[np.arange(n), tau] = dev
     good = (actions[:, 1] == 2) & (states[:, 1].argmax(axis=1) == 3)
-    return states, actions, rng.random(n) < np.where(good, 0.8, 0.5)
+    return states, actions, tau, rng.random(n) < np.where(good, 0.8, 0.5)
+
+
+def test_fit_refuses_episodes_that_leave_the_base_after_tau():
+    rng = np.random.default_rng(4)
+    states, actions, tau, success = _planted(200, rng)
+    actions[(tau == 0).argmax(), 1] = 2           # a second deviation after tau = 0
+    with pytest.raises(ValueError, match="at most at tau"):
+        ImprovedPlanner(ACTIONS, _table(), base=0).fit(states, actions, tau, success)
 
 
 def _table():
@@ -89,6 +110,26 @@ def test_fit_finds_a_planted_better_action_and_keeps_the_base_elsewhere():
     # at decision 0 no action is better: the margin keeps the base
     first = [(planner.begin_episode(0), planner.act(s, 0))[1] for s in probe]
     assert np.mean(np.array(first) == 0) > 0.9
+
+
+def test_fit_learns_a_gain_that_needs_an_earlier_deviation():
+    """A +0.3 gain for action 2 at decision 1 only after action 1 at decision 0: learnable
+    only from episodes whose prefix left the base action (the random prefix)."""
+    rng = np.random.default_rng(6)
+    states, actions, tau, _ = _planted(12000, rng)
+    good = (actions[:, 1] == 2) & (actions[:, 0] == 1)
+    success = rng.random(len(tau)) < np.where(good, 0.8, 0.5)
+    planner = ImprovedPlanner(ACTIONS, _table(), base=0, margin=0.1).fit(states, actions, tau,
+                                                                          success)
+    chosen = {}
+    for prev in (0, 1):
+        chosen[prev] = []
+        for scores in rng.random((200, 6)):
+            planner.begin_episode(0)
+            planner._taken = [prev]
+            chosen[prev].append(planner.act(scores, 0))
+    assert np.mean(np.array(chosen[1]) == 2) > 0.9
+    assert np.mean(np.array(chosen[0]) == 0) > 0.9
 
 
 def test_save_load_round_trip_and_a_damaged_file_is_refused(tmp_path):

@@ -283,10 +283,10 @@ IMPROVED_SETTINGS = PLANNER_SETTINGS + ("n_val_episodes", "n_check_episodes")
 def _improved_expect(cfg, ws_name, clf):
     """What a saved trained planner must carry: the classifier, versions, the run's settings
     and the planner's own (margin, tree parameters)."""
-    from egoloc.planners.improved import MARGIN, MODEL_PARAMS
+    from egoloc.planners.improved import MARGIN, MODEL_PARAMS, PREFIX_BASE
     return {**planner_provenance(ws_name, clf),
             "settings": {k: getattr(cfg, k) for k in IMPROVED_SETTINGS},
-            "model": {"margin": MARGIN, **MODEL_PARAMS}}
+            "model": {"margin": MARGIN, "prefix_base": PREFIX_BASE, **MODEL_PARAMS}}
 
 
 def _validation_success(robot, cfg, start_stream, episode_stream, n, mode="active"):
@@ -344,7 +344,7 @@ def _improved_job(cfg, ws_name, clf_name, runs_root, out, rebuild, data_root):
     checksum = planner.save(path, expect)
     record = {"workspace": ws_name, "classifier": clf_name, "base_action": fixed["action"],
               "margin": planner.margin, "checksum": checksum,
-              "train_success": float(np.mean(data[2])), "train_seconds": train_seconds,
+              "train_success": float(np.mean(data[-1])), "train_seconds": train_seconds,
               "check_top1": {k: 100.0 * float(v.mean()) for k, v in checked.items()},
               "check_p": {f"improved_vs_{b}": mcnemar_p(checked["improved"], checked[b])
                           for b in ("fixed", "passive")},

@@ -3,12 +3,15 @@
 Base policy. The fixed action b that Table 1's "best fixed" row chose on validation episodes.
 
 Training data (``collect``). Episodes of the robot on the training stream (``train_starts``,
-``train_episode``, as the paper's planner trains) that follow b at every decision but one:
-at decision tau, drawn uniformly from 0..L-2 with an action a drawn uniformly from the
-action set (both from the planner's stream of the episode), so that each (tau, a) is tried
-about as often. Each records the filter's class scores at every decision, the actions and
-the outcome (1 when the top-1 at the last viewpoint is right, else 0). An episode's outcome
-is then a sample of Q_b(x_tau, a): the success of taking a at tau and following b after.
+``train_episode``, as the paper's planner trains) that deviate once: at decision tau, drawn
+uniformly from 0..L-2, an action drawn uniformly from the action set; after tau the base
+action b; before tau a random prefix (each decision b with probability PREFIX_BASE, else a
+uniform action), so that the decisions the planner meets after leaving b, with their previous
+actions and the headings already seen, are in the data. All draws come from the planner's
+stream of the episode. Each records the filter's class scores (float64, as ``act`` reads
+them) at every decision, the actions, tau and the outcome (1 when the top-1 at the last
+viewpoint is right, else 0). An episode's outcome is then a sample of Q_b(x_tau, a), the
+success of taking a at tau and following b after, and, for every t > tau, of Q_b(x_t, b).
 
 Features (``features``). What generalises across place classes, from the score vector, the
 actions taken and the robot's map (``PlaceTable``, built once from the workspace, its place
@@ -24,16 +27,9 @@ classes and the classifier's training poses):
   episode's views already looked along;
 - the previous action (none at the first decision) and the candidate action, one-hot.
 
-Known limitations (found in review, not yet fixed: fixing them changes every trained
-planner). The model of decision t learns only from episodes that took b before t, so within
-it the previous action and the seen quarter turns are constant: they carry no information,
-and after the planner has left b once, its later decisions are scored as if b had been
-followed. ``collect`` stores the scores as float32 while ``act`` reads the filter's float64,
-so a near-tie of scores can count differently in the tie feature.
-
 Fit. One gradient-boosted tree model (scikit-learn's ``HistGradientBoostingRegressor``, one
-thread, seeded) per decision index regresses the outcome of the episodes whose deviation (or
-none) fell there. Its trees are kept as arrays (``Trees``) and evaluated by a Numba kernel,
+thread, seeded) per decision index t regresses the outcome of the episodes with tau = t (the
+uniform action at t) and tau < t (the base action at t, followed by b). Its trees are kept as arrays (``Trees``) and evaluated by a Numba kernel,
 which gives scikit-learn's predictions (tested) at a small fraction of its per-call cost.
 
 Act. At decision t, the action of highest Q_t, where the base action's Q gets ``margin``
@@ -51,8 +47,9 @@ from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.planners.base import greedy_action
 
 KIND = "planner/improved"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: random prefix before the deviation, float64 scores
 MARGIN = 0.05            # success probability the base action is preferred by
+PREFIX_BASE = 0.5        # chance of the base action at a decision before the deviation
 MODEL_PARAMS = {"max_iter": 200, "learning_rate": 0.05, "max_leaf_nodes": 15,
                 "min_samples_leaf": 40, "l2_regularization": 1.0}
 
@@ -203,24 +200,27 @@ def seen_turns(rotations_deg, actions, t):
 
 
 class _Deviation:
-    """The behaviour policy of ``collect``: the base action, but at one decision tau a
-    uniform action; records the scores of each decision."""
+    """The behaviour policy of ``collect`` (module docstring): a random prefix, at decision
+    tau a uniform action, then the base action; records the scores of each decision."""
 
     def __init__(self, n_actions, base, n_decisions, seed):
         self.n_actions, self.base, self.n_decisions, self.seed = n_actions, base, n_decisions, seed
-        self.states, self.actions = [], []
+        self.states, self.actions, self.taus = [], [], []
 
     def begin_episode(self, episode):
         rng = streams.generator(self.seed, "planner", episode)
-        self.tau, self.deviation = int(rng.integers(self.n_decisions)), \
-            int(rng.integers(self.n_actions))
+        tau = int(rng.integers(self.n_decisions))
+        prefix = [self.base if rng.random() < PREFIX_BASE else int(rng.integers(self.n_actions))
+                  for _ in range(tau)]
+        self.plan = prefix + [int(rng.integers(self.n_actions))]
+        self.taus.append(tau)
         self.states.append([])
         self.actions.append([])
 
     def act(self, scores, episode, greedy=False):
         t = len(self.actions[-1])
-        action = self.deviation if t == self.tau else self.base
-        self.states[-1].append(np.asarray(scores, np.float32))
+        action = self.plan[t] if t < len(self.plan) else self.base
+        self.states[-1].append(np.array(scores, np.float64))
         self.actions[-1].append(action)
         return action
 
@@ -279,7 +279,7 @@ class ImprovedPlanner:
     def collect(robot, base, starts, episode_rngs, seed=0):
         """Run ``robot`` from each start pose with its generator (``episode_rngs``, one per
         start) under the deviation policy of base action ``base``; returns (states (N, D, K)
-        float32, actions (N, D), success (N,) bool), D = the robot's decisions."""
+        float64, actions (N, D), tau (N,), success (N,) bool), D = the robot's decisions."""
         n_decisions = robot.n_cycles - 1
         if n_decisions < 1:
             raise ValueError("an improved planner needs episodes of at least 2 viewpoints")
@@ -290,22 +290,24 @@ class ImprovedPlanner:
                        for i, (pose, rng) in enumerate(zip(starts, episode_rngs))]
         finally:
             robot.planner = kept
-        return (np.array(behaviour.states, np.float32), np.array(behaviour.actions, np.int64),
-                np.array(success, bool))
+        return (np.array(behaviour.states, np.float64), np.array(behaviour.actions, np.int64),
+                np.array(behaviour.taus, np.int64), np.array(success, bool))
 
-    def fit(self, states, actions, success):
+    def fit(self, states, actions, tau, success):
         """Fit one model per decision on ``collect``'s episodes: decision t learns from the
-        episodes that left the base action at t or never. Returns self."""
+        episodes that deviated at t or before. Returns self."""
         from sklearn.ensemble import HistGradientBoostingRegressor
         from threadpoolctl import threadpool_limits
         states, actions = np.asarray(states, np.float64), np.asarray(actions, np.int64)
+        tau = np.asarray(tau, np.int64)
         n, d, _ = states.shape
-        off = actions != self.base
-        first_off = np.where(off.any(axis=1), off.argmax(axis=1), -1)
+        if tau.shape != (n,) or actions.shape != (n, d) or np.any((tau < 0) | (tau >= d)) or \
+                np.any(actions[np.arange(d) > tau[:, None]] != self.base):
+            raise ValueError("episodes must leave the base action at most at tau, in 0..D-1")
         target = np.asarray(success, np.float64)
         self.models = []
         for t in range(d):
-            mine = (first_off == t) | (first_off == -1)
+            mine = tau <= t
             x = self.features(states[mine, t], actions[mine, :t])
             prev = actions[mine, t - 1] if t else np.full(mine.sum(), -1)
             model = HistGradientBoostingRegressor(random_state=self.seed, **MODEL_PARAMS)
