@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from tqdm import tqdm
 
+from egoloc import streams
 from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import (N_FEATURES, N_LOCATIONS, N_SIZES, EgoMap, one_hot, parse,
                                 parse_many)
@@ -193,7 +194,7 @@ def perceive(ws, poses, noise, rng):
     return _stored(parse_many(perceived))
 
 
-BLOCK = 500   # views per noise stream: block b of split i draws from rng([seed, i, 2, b])
+BLOCK = 500   # views per noise stream: block b of split i draws from "dataset_noise", i, b
 JOB_BLOCKS = 20   # most blocks per job when a runner spreads a dataset over workers
 JOBS_PER_WORKER = 8
 
@@ -211,7 +212,7 @@ def block_job(workspace, noise_level, seed, split, first_block, poses):
     from egoloc.workspace import SegmentationNoise
     ws, noise = _preset(workspace), SegmentationNoise(noise_level)
     return _joined([perceive(ws, poses[a:a + BLOCK], noise,
-                             np.random.default_rng([seed, split, 2, first_block + b]))
+                             streams.generator(seed, "dataset_noise", split, first_block + b))
                     for b, a in enumerate(range(0, len(poses), BLOCK))])
 
 
@@ -237,7 +238,7 @@ def build(config, progress=True, runner=None):
     splits = {}
     train_poses = None
     for i, (name, n) in enumerate(zip(SPLITS, (config.n_train, config.n_test))):
-        rng = np.random.default_rng([config.seed, i])
+        rng = streams.generator(config.seed, "dataset_poses", i)
         poses = ws.sample_free_poses(n, rng)
         train_poses = poses if train_poses is None else train_poses
         splits[name] = poses
@@ -248,7 +249,7 @@ def build(config, progress=True, runner=None):
         poses = splits[name]
         y = places.classify(poses)
         # a free pose in a cell judged placeless by the conservative raster: resample it
-        rng = np.random.default_rng([config.seed, i, 1])
+        rng = streams.generator(config.seed, "dataset_resample", i)
         while (y < 0).any():
             bad = np.nonzero(y < 0)[0]
             poses[bad] = ws.sample_free_poses(len(bad), rng)
@@ -283,7 +284,7 @@ def build_recorded(config, ws, progress=True):
     chosen = []
     for i, (mask, n) in enumerate(zip((~test, test), (config.n_train, config.n_test))):
         idx = np.nonzero(mask)[0]
-        chosen.append(idx[np.random.default_rng([config.seed, i]).permutation(len(idx))[:n]])
+        chosen.append(idx[streams.generator(config.seed, "dataset_poses", i).permutation(len(idx))[:n]])
     places = make_places(ws, config.classes, ws.poses[chosen[0]], config.seed,
                          *place_grid(config))
     out = {}

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from egoloc import streams
 from egoloc.workspace.motion import (free_bound, raster_cell, run_index, run_table, table_run,
                                      walk_on)
 
@@ -379,7 +380,7 @@ class RRPF:
                                  tuple(np.cos(a)), ws.clearance,
                                  cached_run_table(ws.free_map, ws.raster_res))
         self._free_iy, self._free_ix = np.nonzero(ws.free_map)
-        self.rng = np.random.default_rng(seed)
+        self.rng = streams.generator(seed, "filter")
         self._pools = {"normal": self.rng.standard_normal(max(pool_size, 8 * self.n),
                                                           dtype=np.float32),
                        "uniform": self.rng.random(max(pool_size >> 4, 8 * self.n))}

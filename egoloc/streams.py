@@ -6,6 +6,12 @@ block, episode). NumPy's seed sequences ignore trailing zeros (``default_rng([s,
 draws what ``default_rng([s, 1])`` does, and ``default_rng(0)`` what ``default_rng([0, 0])``
 does), so the index count sits before the indices: two different (name, index) keys never
 give the same stream, and no component shares a stream with another for any seed.
+
+Outside the table: the presets' apartments are drawn from their own layout seeds
+(``egoloc.workspace.layout``: part of the world, not of a run); the speed scripts
+(``egoloc/experiments/speed_*.py``) seed their own workloads, since they time old trees
+that have no table; library generators (torch's, scikit-learn's ``random_state``, the Numba
+kernel of ``lab_planner.synthetic_words``) take the run's seed.
 """
 import numpy as np
 
@@ -17,6 +23,8 @@ STREAMS = {
     # the simulator's segmentation noise (egoloc.workspace.noise)
     "noise_objects": 4,          # which objects are misread persistently, and as what
     "noise_views": 5,            # per-view draws when the caller gives no generator
+    "export_noise": 14,          # per-view noise of a perceived recording (egoloc export)
+    "export_poses": 15,          # random poses of a recording
     # the robot
     "filter": 6,                 # the particle filter's scatter, motion noise, resampling
     "planner": 7,                # exploration
@@ -26,6 +34,12 @@ STREAMS = {
     "train_episode": 20, "test_episode": 30, "longterm": 40, "fixed_choice": 41,
     "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "check_episode": 61, "bootstrap": 62,
     "kidnap": 70,
+    # benchmarks and pictures (egoloc.experiments.bench, lab_*, demo)
+    "bench_views": 52,           # index: which view set; poses of the component timings
+    "bench_view_noise": 53,      # index: which view set; their segmentation noise
+    "bench_warmup": 54,          # the compile warm-up episodes
+    "bench_synthetic": 55,       # index: which benchmark; synthetic episodes, items, queries
+    "demo": 63,                  # index: 0 poses, 1 noise
 }
 
 

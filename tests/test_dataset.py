@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from egoloc import dataset
+from egoloc.streams import STREAMS
 from egoloc.places import GridPlaces, KMeansPlaces
 
 
@@ -89,7 +90,7 @@ def test_block_job_equals_the_per_view_path(presets, monkeypatch, name):
     noise, maps = SegmentationNoise(1.0), []
     for i, pose in enumerate(poses):
         if i % 8 == 0:
-            rng = np.random.default_rng([5, 1, 2, 4 + i // 8])
+            rng = np.random.default_rng([5, STREAMS["dataset_noise"], 2, 1, 4 + i // 8])
         view, ids = ws.render_with_ids(*pose)
         maps.append(parse(noise(view, rng, ids)))
     want = dataset._pack(maps)

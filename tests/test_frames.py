@@ -15,6 +15,7 @@ from egoloc.cli import main
 from egoloc.labels import ADE20K150_OF, LABEL_ID, LABELS
 from egoloc.places import GridPlaces
 from egoloc.scene_graph import parse
+from egoloc.streams import STREAMS
 from egoloc.workspace import frames
 
 
@@ -69,7 +70,7 @@ def test_a_perceived_export_stores_the_noisy_views(ws806, lattice_poses, tmp_pat
     out = str(tmp_path / "perceived")
     frames.export(ws806, out, poses, SegmentationNoise(1.0, 3), lattice=(1.0, 30), seed=5,
                   progress=False)
-    noise, rng = SegmentationNoise(1.0, 3), np.random.default_rng([5, 70])
+    noise, rng = SegmentationNoise(1.0, 3), np.random.default_rng([5, STREAMS["export_noise"]])
     rec = workspace.load(out)
     for pose in poses:
         clean, ids = ws806.render_with_ids(*pose)

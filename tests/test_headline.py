@@ -1,7 +1,6 @@
 """The README's headline claims, on small inputs: a trained planner beats random actions, and
 a planner query scans a bounded number of index entries whatever the database size."""
 import numpy as np
-import pytest
 from scipy.stats import binomtest
 
 from egoloc.episode import Robot
@@ -12,15 +11,18 @@ from egoloc.rrpf import RRPF
 from egoloc.scene_graph import parse
 
 
-@pytest.mark.xfail(strict=True, reason="with greedy ties drawn at random and no padding words "
-                   "the paper's NNQL turns in 36 % of decisions after 1,000 episodes, below "
-                   "this test's 40 % (random actions: 25 %); Table 1's planner rows measure it "
-                   "against passive and the best fixed action on the real action set")
 def test_trained_planner_beats_random_actions(presets):
     """ws806 with a semantic-histogram classifier fit on 3,000 clean views. Three of the four
     actions stay put (the same view again adds no evidence), one turns 90 deg (a new view):
     random actions turn a quarter of the time; after 1,000 learning episodes the planner should
-    turn far more often and localise better on 300 paired test episodes."""
+    turn far more often and localise better on 300 paired test episodes.
+
+    Seed 0 (the filter and planner streams of egoloc.streams since simulator 6): turns 0.40
+    of the time, active 39.0 % against passive 29.7 % (p = 0.0018). Seeds 1 to 3 of the same
+    setting: turns 0.47 / 0.52 / 0.43, active - passive +10.4 / +10.3 / +5.7 points, p =
+    0.001 / 0.0009 / 0.078: the claim holds on most seeds, not all. Before the streams were
+    separated (the filter, the planner and the pose sampler drew one stream) seed 0 turned
+    0.36 of the time and this test was a strict expected failure."""
     ws = presets["ws806"]
     places = GridPlaces(ws)
     poses = ws.sample_free_poses(3000, np.random.default_rng(0))

@@ -26,3 +26,19 @@ def test_distinct_keys_draw_distinct_streams_trailing_zeros_included():
 def test_an_unknown_stream_is_refused_naming_the_known_ones():
     with pytest.raises(ValueError, match="planner_ties"):
         streams.generator(0, "planer")
+
+
+def test_no_generator_is_seeded_outside_the_table():
+    """Every NumPy generator in the package comes from ``streams.generator``; the exceptions
+    are the ones the table's docstring names (the apartments' layout seeds, the speed scripts
+    that time old trees)."""
+    import pathlib
+    import re
+    root = pathlib.Path(streams.__file__).parent
+    allowed = {"streams.py", "workspace/layout.py"}
+    seeded = re.compile(r"default_rng\(|RandomState\(|np\.random\.seed\(")
+    found = [f"{p.relative_to(root)}: {line.strip()}" for p in sorted(root.rglob("*.py"))
+             if str(p.relative_to(root)) not in allowed and not p.name.startswith("speed_")
+             for line in p.read_text().splitlines() if seeded.search(line)]
+    # the one left: a Numba kernel's own generator, seeded by the run's seed
+    assert found == ["experiments/lab_planner.py: np.random.seed(seed)"], found

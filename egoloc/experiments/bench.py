@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from egoloc import streams
 from egoloc.experiments.common import make_robot, start_poses, stream
 from egoloc.fileio import write_csv, write_json, write_text
 from egoloc.labels import LABELS
@@ -51,7 +52,8 @@ def cycle_timing(cfg, out, runs_root="runs/train", progress=True):
     warm = make_robot(cfg.workspace, "gcn", TABLE1_ACTIONS, 100, seed=cfg.seed,
                       runs_root=runs_root)
     for i in (0, 10 ** 6):   # a random-action and a greedy episode: every kernel compiles
-        warm.episode(starts[-1], "active", np.random.default_rng(0), i, learn=True)
+        warm.episode(starts[-1], "active", streams.generator(cfg.seed, "bench_warmup"), i,
+                     learn=True)
     compile_s = time.perf_counter() - t0
     parts = SIM_PARTS + ROBOT_PARTS
     rows = []
@@ -99,7 +101,7 @@ def planner_fill(planner, cfg, n_queries=1000, repeats=5):
     n = planner.n_items
     per_episode = n / cfg.n_episodes
     cuts = {f"{e} episodes": e for e in (cfg.window, cfg.n_episodes // 2, cfg.n_episodes)}
-    rng = np.random.default_rng(cfg.seed)
+    rng = streams.generator(cfg.seed, "bench_synthetic", 0)
     picks = rng.choice(n, min(n_queries, n), replace=False)
     states = [words_to_scores(w, planner.n_classes) for w in planner.item_words(picks)]
     built = {}
@@ -172,19 +174,19 @@ def components(cfg):
     t0 = time.perf_counter()
     ws = workspace.load(cfg.workspace)
     places = GridPlaces(ws)
-    poses = ws.sample_free_poses(cfg.n_views, np.random.default_rng(cfg.seed))
+    poses = ws.sample_free_poses(cfg.n_views, streams.generator(cfg.seed, "bench_views", 0))
     ws.render(*poses[0])
     out["render_compile_s"] = time.perf_counter() - t0
     out["worlds"] = world_speeds(cfg)
     out.update(out["worlds"]["current"])
     views, ids = ws.render_many(poses, True)
     noise = SegmentationNoise()
-    rng = np.random.default_rng(1)
+    rng = streams.generator(cfg.seed, "bench_view_noise", 0)
     out["noise_ms_per_view"] = 1e3 * _per_call(lambda k: noise(views[k], rng, ids[k]),
                                                range(len(views)))
     maps = [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
 
-    train_poses = ws.sample_free_poses(cfg.n_train_views, np.random.default_rng(cfg.seed + 1))
+    train_poses = ws.sample_free_poses(cfg.n_train_views, streams.generator(cfg.seed, "bench_views", 1))
     tv, ti = ws.render_many(train_poses, True)
     train_maps = [parse(noise(v, rng, i)) for v, i in zip(tv, ti)]
     y = places.classify(train_poses)
@@ -212,7 +214,7 @@ def components(cfg):
 # Simulator 4's segmentation-noise defaults (its apartments are the current ones), timed beside
 # the current noise; and what each compared world is.
 SIM4_NOISE = {"p_swap": 0.12, "n_blobs": 2.5, "warp_px": 15.0, "structure_scale": 0.6}
-WORLDS = {"current": "current (simulator 5)",
+WORLDS = {"current": "the current simulator",
           "sim4": "simulator 4: the same apartments, its noise",
           "sim3": "simulator 3's apartments, the current noise"}
 
@@ -232,9 +234,10 @@ def world_speeds(cfg, rounds=3):
                        {})}
     work = {}
     for key, (ws, noise_params) in worlds.items():
-        poses = ws.sample_free_poses(cfg.n_views, np.random.default_rng(cfg.seed))
+        poses = ws.sample_free_poses(cfg.n_views, streams.generator(cfg.seed, "bench_views", 0))
         views, ids = ws.render_many(poses, True)
-        noise, rng = SegmentationNoise(**noise_params), np.random.default_rng(cfg.seed + 1)
+        noise = SegmentationNoise(**noise_params)
+        rng = streams.generator(cfg.seed, "bench_view_noise", 0)
         work[key] = (ws, poses, [noise(v, rng, i) for v, i in zip(views, ids)])
     best = {key: [np.inf, np.inf] for key in worlds}
     for _ in range(rounds):
@@ -259,9 +262,9 @@ def node_counts(n_views=500, seed=0):
                   "current": workspace.load(name)}
         out[name] = {}
         for key, ws in worlds.items():
-            views, ids = ws.render_many(ws.sample_free_poses(n_views, np.random.default_rng(seed)),
-                                        True)
-            noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
+            poses = ws.sample_free_poses(n_views, streams.generator(seed, "bench_views", 2))
+            views, ids = ws.render_many(poses, True)
+            noise, rng = SegmentationNoise(), streams.generator(seed, "bench_view_noise", 2)
             out[name][key] = {
                 "clean": [parse(v).n_nodes for v in views],
                 "perceived": [parse(noise(v, rng, i)).n_nodes for v, i in zip(views, ids)]}
@@ -304,9 +307,9 @@ def noise_quality(n_views=600, seed=0):
     out = {}
     for name in workspace.PRESETS:
         ws = workspace.load(name)
-        views, ids = ws.render_many(ws.sample_free_poses(n_views, np.random.default_rng(seed)),
-                                    True)
-        noise, rng = SegmentationNoise(), np.random.default_rng(seed + 1)
+        poses = ws.sample_free_poses(n_views, streams.generator(seed, "bench_views", 3))
+        views, ids = ws.render_many(poses, True)
+        noise, rng = SegmentationNoise(), streams.generator(seed, "bench_view_noise", 3)
         noisy = np.stack([noise(v, rng, i) for v, i in zip(views, ids)])
         iou = class_iou(confusion_matrix(views, noisy))
         out[name] = {"pixel_accuracy": pixel_accuracy(views, noisy),

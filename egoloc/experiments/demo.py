@@ -5,6 +5,8 @@ import os
 
 import numpy as np
 
+from egoloc import streams
+
 
 def render(ws_name, pose, output="view.png", noise=0.0, rgb=False, seed=0):
     """Draw the view of ``pose`` (x m, y m, heading deg): clean labels, labels through
@@ -25,7 +27,7 @@ def render(ws_name, pose, output="view.png", noise=0.0, rgb=False, seed=0):
         image = ws.render_rgb(x, y, theta)
     else:
         clean, ids = ws.render_with_ids(x, y, theta)
-        image = SegmentationNoise(noise)(clean, np.random.default_rng(seed), ids)
+        image = SegmentationNoise(noise)(clean, streams.generator(seed, "demo", 1), ids)
     title = f"{ws.name} pose ({x:g}, {y:g}, {deg:g} deg)" + (f", noise {noise:g}" if noise else "")
     viz.view_figure(image, output, title=title)
     return f"wrote {output}"
@@ -46,9 +48,9 @@ def main(output="runs/demo", seed=0):
     lines, gallery = [], []
     for name in workspace.PRESETS:
         ws = workspace.load(name)
-        poses = ws.sample_free_poses(3, np.random.default_rng(seed))
+        poses = ws.sample_free_poses(3, streams.generator(seed, "demo", 0))
         viz.map_figure(ws, os.path.join(output, f"{name}_map.png"), poses)
-        noise, rng = SegmentationNoise(), np.random.default_rng(seed)
+        noise, rng = SegmentationNoise(), streams.generator(seed, "demo", 1)
         for i, p in enumerate(poses):
             clean, ids = ws.render_with_ids(*p)
             perceived = noise(clean, rng, ids)

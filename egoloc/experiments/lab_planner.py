@@ -6,7 +6,9 @@ import numpy as np
 import scipy.sparse
 from numba import njit
 
+from egoloc import streams
 from egoloc.planners.nnql import NNQPlanner, int_weights
+
 
 @njit(cache=True)
 def synthetic_words(n, n_classes, m, seed):
@@ -103,7 +105,7 @@ def benchmark_queries(sizes=(100, 10_000, 1_000_000), n_queries=500, n_classes=6
         words = synthetic_words(size, n_classes, planner.m, seed)
         actions = np.arange(size) % n_actions
         t0 = time.perf_counter()
-        planner.add_items(words, actions, np.random.default_rng(seed).standard_normal(size))
+        planner.add_items(words, actions, streams.generator(seed, "bench_synthetic", 2).standard_normal(size))
         fill_s = time.perf_counter() - t0
         csr = []
         for a in range(n_actions):

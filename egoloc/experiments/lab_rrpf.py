@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from egoloc import streams
 from egoloc.rrpf import RRPF, reciprocal_ranks
 from egoloc.workspace.motion import STOP_GAP_M, MotionNoise
 
@@ -183,7 +184,7 @@ def synthetic_episodes(ws, places, n_episodes, seed, length=4):
     """Random start, ``length`` views, random ACTIONS between them executed by ``ws.step``
     with actuation noise; rr from ``simulated_rr``. Returns a list of (moves, rrs, true final
     class), a move being (commanded action, the robot's bump report)."""
-    rng = np.random.default_rng(seed)
+    rng = streams.generator(seed, "bench_synthetic", 1)
     neighbours = class_neighbours(places)
     episodes = []
     while len(episodes) < n_episodes:

@@ -25,6 +25,7 @@ import tempfile
 import cv2
 import numpy as np
 
+from egoloc import streams
 from egoloc.fileio import ArtifactError, check_output_dir, read_config
 from egoloc.labels import (ADE20K150, ADE20K150_OF, ADE20K150_SIZE, LABEL_ID, LABELS, MPCAT40,
                            MPCAT40_SIZE)
@@ -444,7 +445,7 @@ def export(ws, out, poses, noise=None, labels="egoloc10", lattice=None, seed=0, 
     tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.", dir=os.path.dirname(out))
     try:
         os.makedirs(os.path.join(tmp, "frames"))
-        rng = np.random.default_rng([seed, 70])
+        rng = streams.generator(seed, "export_noise")
         rows = []
         bar = tqdm(total=len(poses), desc=f"export {ws.name}", unit="view", disable=not progress)
         for a in range(0, len(poses), chunk):
@@ -494,7 +495,7 @@ def main(ws_name, out, lattice_m=None, bin_deg=30.0, n_random=None, noise_level=
         lattice = (0.5 if lattice_m is None else lattice_m, bin_deg)
         poses = lattice_poses(ws, *lattice)
     else:
-        lattice, poses = None, ws.sample_free_poses(n_random, np.random.default_rng([seed, 71]))
+        lattice, poses = None, ws.sample_free_poses(n_random, streams.generator(seed, "export_poses"))
     export(ws, out, poses, noise, labels, lattice, seed)
     what = (f"a {lattice[0]:g} m x {lattice[1]:g} deg lattice" if lattice else
             f"{len(poses)} random poses")

@@ -27,6 +27,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
+from egoloc import streams
 from egoloc.labels import LABEL_ID, LABELS
 from egoloc.scene_graph import regions_into
 
@@ -115,8 +116,8 @@ class SegmentationNoise:
         self.small_px, self.thin_px, self.big_px = small_px, thin_px, big_px
         self.warp_px, self.jitter_px, self.n_blobs = warp_px, jitter_px, n_blobs
         self.warp_cell_px, self.structure_scale = warp_cell_px, structure_scale
-        self._rng = np.random.default_rng(seed)
-        objects = np.random.default_rng([seed, 1])
+        self._rng = streams.generator(seed, "noise_views")
+        objects = streams.generator(seed, "noise_objects")
         self._object_u = objects.random(max_objects)       # persistent draw per box index
         self._object_pick = objects.random(max_objects)    # which wrong class it becomes
 

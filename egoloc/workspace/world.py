@@ -14,8 +14,9 @@ RASTER_M = 0.05   # m, resolution of the free-space raster
 # never reused. 3: free space is the raster the filter uses (was: exact disc test).
 # 4: richer apartments (furnished by rules, no copy-pasted rooms) and structured noise.
 # 5: noise calibrated on validation views: no per-view whole-object swaps, fewer blobs, a
-# wider boundary band.
-SIM_VERSION = 5
+# wider boundary band. 6: every random draw of the noise model, the filter and the datasets
+# from its own stream of egoloc.streams (they shared seed sequences before).
+SIM_VERSION = 6
 
 
 class FreeSpace:
