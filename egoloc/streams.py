@@ -9,8 +9,8 @@ give the same stream, and no component shares a stream with another for any seed
 
 Outside the table: the presets' apartments are drawn from their own layout seeds
 (``egoloc.workspace.layout``: part of the world, not of a run); the speed scripts
-(``egoloc/experiments/speed_*.py``) seed their own workloads, since they time old trees
-that have no table; library generators (torch's, scikit-learn's ``random_state``, the Numba
+(``egoloc/experiments/speed_*.py``) seed their own workloads from ids 1000 and up, apart from
+the table's, since they time old trees that have no table; library generators (torch's, scikit-learn's ``random_state``, the Numba
 kernel of ``lab_planner.synthetic_words``) take the run's seed.
 """
 import numpy as np

@@ -20,9 +20,10 @@ def test_trained_planner_beats_random_actions(presets):
     Seed 0 (the filter and planner streams of egoloc.streams since simulator 6): turns 0.40
     of the time, active 39.0 % against passive 29.7 % (p = 0.0018). Seeds 1 to 3 of the same
     setting: turns 0.47 / 0.52 / 0.43, active - passive +10.4 / +10.3 / +5.7 points, p =
-    0.001 / 0.0009 / 0.078: the claim holds on most seeds, not all. Before the streams were
-    separated (the filter, the planner and the pose sampler drew one stream) seed 0 turned
-    0.36 of the time and this test was a strict expected failure."""
+    0.001 / 0.0009 / 0.078: the claim holds on most seeds, not all, and seed 0 turns just above
+    the threshold. Before simulator 6 the filter drew the same stream as this test's pose
+    sampler (both ``default_rng(0)``); seed 0 then turned 0.36 of the time and this test was
+    a strict expected failure: a reseed made it pass, not a change to the planner."""
     ws = presets["ws806"]
     places = GridPlaces(ws)
     poses = ws.sample_free_poses(3000, np.random.default_rng(0))

@@ -5,7 +5,7 @@ from scipy.stats import chisquare
 
 from egoloc.fileio import ArtifactError
 from egoloc.planners.improved import (PREFIX_BASE, ImprovedPlanner, PlaceTable, Trees,
-                                      _Deviation, design, seen_turns)
+                                      _Deviation, design, follows_base_after, seen_turns)
 
 ACTIONS = ((0.0, 0.0), (90.0, 0.0), (-90.0, 0.0))
 
@@ -74,15 +74,22 @@ def _planted(n, rng, base=0):
     actions[prefix, 0] = rng.integers(0, 3, prefix.sum())
     actions[np.arange(n), tau] = dev
     good = (actions[:, 1] == 2) & (states[:, 1].argmax(axis=1) == 3)
-    return states, actions, tau, rng.random(n) < np.where(good, 0.8, 0.5)
+    return states, actions, rng.random(n) < np.where(good, 0.8, 0.5)
 
 
-def test_fit_refuses_episodes_that_leave_the_base_after_tau():
+def test_the_rows_of_a_decision_are_the_episodes_that_follow_the_base_after_it():
     rng = np.random.default_rng(4)
-    states, actions, tau, success = _planted(200, rng)
-    actions[(tau == 0).argmax(), 1] = 2           # a second deviation after tau = 0
-    with pytest.raises(ValueError, match="at most at tau"):
-        ImprovedPlanner(ACTIONS, _table(), base=0).fit(states, actions, tau, success)
+    actions = np.where(rng.random((500, 3)) < 0.6, 1, rng.integers(0, 3, (500, 3)))
+    for t in range(3):
+        plain = [all(a == 1 for a in episode[t + 1:]) for episode in actions.tolist()]
+        np.testing.assert_array_equal(follows_base_after(actions, 1, t), plain)
+    assert follows_base_after(actions, 1, 2).all()        # nothing after the last decision
+
+
+def test_fit_refuses_misshapen_episodes():
+    states, actions, success = _planted(200, np.random.default_rng(4))
+    with pytest.raises(ValueError, match="outcomes"):
+        ImprovedPlanner(ACTIONS, _table(), base=0).fit(states, actions, success[:-1])
 
 
 def _table():
@@ -116,11 +123,10 @@ def test_fit_learns_a_gain_that_needs_an_earlier_deviation():
     """A +0.3 gain for action 2 at decision 1 only after action 1 at decision 0: learnable
     only from episodes whose prefix left the base action (the random prefix)."""
     rng = np.random.default_rng(6)
-    states, actions, tau, _ = _planted(12000, rng)
+    states, actions, _ = _planted(12000, rng)
     good = (actions[:, 1] == 2) & (actions[:, 0] == 1)
-    success = rng.random(len(tau)) < np.where(good, 0.8, 0.5)
-    planner = ImprovedPlanner(ACTIONS, _table(), base=0, margin=0.1).fit(states, actions, tau,
-                                                                          success)
+    success = rng.random(len(actions)) < np.where(good, 0.8, 0.5)
+    planner = ImprovedPlanner(ACTIONS, _table(), base=0, margin=0.1).fit(states, actions, success)
     chosen = {}
     for prev in (0, 1):
         chosen[prev] = []

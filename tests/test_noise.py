@@ -40,8 +40,9 @@ def test_default_noise_is_pspnet_like_on_every_preset(clean_views, perceived_vie
         structure = [LABEL_ID[k] for k in ("wall", "floor", "ceiling")]
         assert recall[structure].min() > 0.7, (name, recall)
         # (on ws808 this margin is 0.07 to 0.13 over 9 draws of poses and noise seeds, 600
-        # views each: the surfaces' recall stays clearly above the objects', by less than 0.1)
-        assert recall[structure].min() > np.mean(np.delete(recall, structure)) + 0.05, (name, recall)
+        # views each: a margin of 0.1 failed on 6 of the 9)
+        margin = recall[structure].min() - np.mean(np.delete(recall, structure))
+        assert margin > 0.05, (name, recall)
 
 
 def boundary_band(view, px):

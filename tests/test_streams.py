@@ -36,9 +36,26 @@ def test_no_generator_is_seeded_outside_the_table():
     import re
     root = pathlib.Path(streams.__file__).parent
     allowed = {"streams.py", "workspace/layout.py"}
-    seeded = re.compile(r"default_rng\(|RandomState\(|np\.random\.seed\(")
-    found = [f"{p.relative_to(root)}: {line.strip()}" for p in sorted(root.rglob("*.py"))
-             if str(p.relative_to(root)) not in allowed and not p.name.startswith("speed_")
+    # NumPy's and Python's generators (torch's take the run's seed, as the table says)
+    seeded = re.compile(r"default_rng\(|RandomState\(|SeedSequence\(|(?<!torch\.)Generator\(|"
+                        r"np\.random\.(?!Generator\b)[a-z_]+\(|^\s*(import|from) random\b")
+    found = [f"{p.relative_to(root).as_posix()}: {line.strip()}"
+             for p in sorted(root.rglob("*.py"))
+             if p.relative_to(root).as_posix() not in allowed and not p.name.startswith("speed_")
              for line in p.read_text().splitlines() if seeded.search(line)]
-    # the one left: a Numba kernel's own generator, seeded by the run's seed
-    assert found == ["experiments/lab_planner.py: np.random.seed(seed)"], found
+    # the ones left: a Numba kernel's own generator, seeded by the run's seed
+    assert found and all(f.startswith("experiments/lab_planner.py: ") for f in found), found
+    assert "experiments/lab_planner.py: np.random.seed(seed)" in found
+
+
+def test_the_speed_scripts_draw_apart_from_the_table():
+    """The speed scripts cannot import the table (they time old trees): their literal seed
+    sequences use component ids of 1000 and up, which the table never gives."""
+    import pathlib
+    import re
+    assert max(streams.STREAMS.values()) < 1000
+    root = pathlib.Path(streams.__file__).parent / "experiments"
+    for path in root.glob("speed_*.py"):
+        for call in re.findall(r"default_rng\(([^)]*)\)", path.read_text()):
+            ids = re.fullmatch(r"\[\s*\w+\s*,\s*(\d+)\s*(,[^\]]*)?\]", call.strip())
+            assert ids and int(ids.group(1)) >= 1000, (path.name, call)

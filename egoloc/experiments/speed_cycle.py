@@ -46,15 +46,15 @@ def cycle_ms(workspace="ws801", n_train=3000, n_episodes=300, n_particles=10_000
     planner = _planner_class()(len(TABLE1_ACTIONS), places.n_classes, seed=seed)
     robot = Robot(ws, places, clf, RRPF(ws, places, n_particles, seed=seed), planner,
                   SegmentationNoise(1.0), TABLE1_ACTIONS)
-    starts = ws.sample_free_poses(n_episodes + 3, np.random.default_rng([seed, 5]))
+    starts = ws.sample_free_poses(n_episodes + 3, np.random.default_rng([seed, 1001]))
     t0 = time.perf_counter()
     for i in range(3):
-        robot.episode(starts[n_episodes + i], "active", np.random.default_rng([seed, 6, i]),
+        robot.episode(starts[n_episodes + i], "active", np.random.default_rng([seed, 1002, i]),
                       episode_index=i, learn=True)
     compile_s = time.perf_counter() - t0
     rows = []
     for i in range(n_episodes):
-        res = robot.episode(starts[i], "active", np.random.default_rng([seed, 7, i]),
+        res = robot.episode(starts[i], "active", np.random.default_rng([seed, 1003, i]),
                             episode_index=100 + i, learn=True)
         rows += [[c.times.get(p, 0.0) * 1e3 for p in PARTS] for c in res.cycles]
     arr = np.array(rows)

@@ -95,7 +95,7 @@ def parts_ms(workspace="ws806", n_views=500, repeats=3):
     from egoloc.workspace import SegmentationNoise
     numba.set_num_threads(1)
     ws = dataset._preset(workspace)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng([0, 1010])
     poses = ws.sample_free_poses(n_views, rng)
     noise = SegmentationNoise(1.0)
     views, ids = ws.render_many(poses, with_ids=True)

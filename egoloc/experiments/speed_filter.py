@@ -25,7 +25,7 @@ def record_cycles(ws, places, n_cycles, seed, n_views=4):
     index or -1, rr, (action, bumped) or None after the episode's last view)."""
     from egoloc.episode import TABLE1_ACTIONS
     from egoloc.experiments.lab_rrpf import class_neighbours, simulated_rr
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng([seed, 1020])
     neighbours = class_neighbours(places)
     cycles = []
     while len(cycles) < n_cycles:
@@ -60,7 +60,7 @@ def run_cycles(pf, cycles, seed):
     clock = time.perf_counter
     for i, (episode, rr, move) in enumerate(cycles):
         if episode >= 0:
-            pf.reset(np.random.default_rng([seed, episode]))
+            pf.reset(np.random.default_rng([seed, 1021, episode]))
         t0 = clock()
         pf.update(rr)
         t1 = clock()

@@ -9,9 +9,14 @@ action b; before tau a random prefix (each decision b with probability PREFIX_BA
 uniform action), so that the decisions the planner meets after leaving b, with their previous
 actions and the headings already seen, are in the data. All draws come from the planner's
 stream of the episode. Each records the filter's class scores (float64, as ``act`` reads
-them) at every decision, the actions, tau and the outcome (1 when the top-1 at the last
-viewpoint is right, else 0). An episode's outcome is then a sample of Q_b(x_tau, a), the
-success of taking a at tau and following b after, and, for every t > tau, of Q_b(x_t, b).
+them) at every decision, the actions and the outcome (1 when the top-1 at the last viewpoint
+is right, else 0). An episode whose actions after decision t are all b is a sample of
+Q_b(x_t, a_t), the success of taking a_t at t and following b after: every episode at its
+last non-base decision and after, so at decision t the base action's value learns from the
+episodes that never left b or left it before t (or drew b at tau), an alternative's from those
+that deviated at t. The histories differ between the two groups (a run of b after an earlier
+deviation, or a random prefix); the features carry the previous action and the headings
+seen, not the whole history.
 
 Features (``features``). What generalises across place classes, from the score vector, the
 actions taken and the robot's map (``PlaceTable``, built once from the workspace, its place
@@ -28,8 +33,8 @@ classes and the classifier's training poses):
 - the previous action (none at the first decision) and the candidate action, one-hot.
 
 Fit. One gradient-boosted tree model (scikit-learn's ``HistGradientBoostingRegressor``, one
-thread, seeded) per decision index t regresses the outcome of the episodes with tau = t (the
-uniform action at t) and tau < t (the base action at t, followed by b). Its trees are kept as arrays (``Trees``) and evaluated by a Numba kernel,
+thread, seeded) per decision index t regresses the outcome of the episodes that followed b
+after t. Its trees are kept as arrays (``Trees``) and evaluated by a Numba kernel,
 which gives scikit-learn's predictions (tested) at a small fraction of its per-call cost.
 
 Act. At decision t, the action of highest Q_t, where the base action's Q gets ``margin``
@@ -47,7 +52,8 @@ from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.planners.base import greedy_action
 
 KIND = "planner/improved"
-FORMAT_VERSION = 2   # 2: random prefix before the deviation, float64 scores
+FORMAT_VERSION = 3   # 2: random prefix before the deviation, float64 scores; 3: decision t
+#                      learns from every episode that follows the base action after t
 MARGIN = 0.05            # success probability the base action is preferred by
 PREFIX_BASE = 0.5        # chance of the base action at a decision before the deviation
 MODEL_PARAMS = {"max_iter": 200, "learning_rate": 0.05, "max_leaf_nodes": 15,
@@ -199,6 +205,12 @@ def seen_turns(rotations_deg, actions, t):
     return np.column_stack([-after, np.zeros(len(rot))])
 
 
+def follows_base_after(actions, base, t):
+    """(n,) bool: the episodes (actions (n, D)) that took ``base`` at every decision after t,
+    whose outcome is therefore a sample of Q_b at decision t of the action taken there."""
+    return np.all(np.asarray(actions)[:, t + 1:] == base, axis=1)
+
+
 class _Deviation:
     """The behaviour policy of ``collect`` (module docstring): a random prefix, at decision
     tau a uniform action, then the base action; records the scores of each decision."""
@@ -279,7 +291,7 @@ class ImprovedPlanner:
     def collect(robot, base, starts, episode_rngs, seed=0):
         """Run ``robot`` from each start pose with its generator (``episode_rngs``, one per
         start) under the deviation policy of base action ``base``; returns (states (N, D, K)
-        float64, actions (N, D), tau (N,), success (N,) bool), D = the robot's decisions."""
+        float64, actions (N, D), success (N,) bool), D = the robot's decisions."""
         n_decisions = robot.n_cycles - 1
         if n_decisions < 1:
             raise ValueError("an improved planner needs episodes of at least 2 viewpoints")
@@ -291,23 +303,22 @@ class ImprovedPlanner:
         finally:
             robot.planner = kept
         return (np.array(behaviour.states, np.float64), np.array(behaviour.actions, np.int64),
-                np.array(behaviour.taus, np.int64), np.array(success, bool))
+                np.array(success, bool))
 
-    def fit(self, states, actions, tau, success):
-        """Fit one model per decision on ``collect``'s episodes: decision t learns from the
-        episodes that deviated at t or before. Returns self."""
+    def fit(self, states, actions, success):
+        """Fit one model per decision on ``collect``'s episodes: decision t learns from every
+        episode that took the base action after t (``follows_base_after``). Returns self."""
         from sklearn.ensemble import HistGradientBoostingRegressor
         from threadpoolctl import threadpool_limits
         states, actions = np.asarray(states, np.float64), np.asarray(actions, np.int64)
-        tau = np.asarray(tau, np.int64)
-        n, d, _ = states.shape
-        if tau.shape != (n,) or actions.shape != (n, d) or np.any((tau < 0) | (tau >= d)) or \
-                np.any(actions[np.arange(d) > tau[:, None]] != self.base):
-            raise ValueError("episodes must leave the base action at most at tau, in 0..D-1")
         target = np.asarray(success, np.float64)
+        n, d, _ = states.shape
+        if actions.shape != (n, d) or target.shape != (n,):
+            raise ValueError(f"{n} episodes of {d} decisions need actions ({n}, {d}) and "
+                             f"{n} outcomes, got {actions.shape} and {target.shape}")
         self.models = []
         for t in range(d):
-            mine = tau <= t
+            mine = follows_base_after(actions, self.base, t)
             x = self.features(states[mine, t], actions[mine, :t])
             prev = actions[mine, t - 1] if t else np.full(mine.sum(), -1)
             model = HistGradientBoostingRegressor(random_state=self.seed, **MODEL_PARAMS)
