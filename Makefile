@@ -44,8 +44,10 @@ demo: venv
 reproduce: venv
 	$(PY) -m egoloc reproduce $(if $(filter 1 yes true,$(QUICK)),--quick) $(if $(filter 1 yes true,$(FORCE)),--force) $(if $(JOBS),--jobs $(JOBS)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 
+# BASELINE: the commit whose kernels make bench times side by side (empty: none)
+BASELINE ?= c198c95
 bench: venv
-	$(PY) -m egoloc bench
+	$(PY) -m egoloc bench $(if $(BASELINE),--baseline $(BASELINE))
 
 # wall time of reproduce from nothing: --jobs 1, every core, a 2-worker Dask LocalCluster
 speedup: venv

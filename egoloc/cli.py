@@ -25,7 +25,7 @@ DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
 # (lowest, highest) value of each kind of integer option; a seed seeds a generator and is
 # never a loop count, an episode index is checked against the run it replays
 LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
-          "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999)}
+          "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999), "rounds": (1, 20)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
         "n_kidnappings": "episodes",
@@ -226,7 +226,7 @@ def cmd_docs(args):
 
 def cmd_bench(args):
     from egoloc.experiments import bench
-    return bench.main(args.out)
+    return bench.main(args.out, args.baseline or None, args.rounds)
 
 
 def build_parser():
@@ -374,6 +374,11 @@ def build_parser():
 
     b = sub.add_parser("bench", help="component benchmarks -> runs/bench/")
     b.add_argument("--out", default="runs/bench", help="folder for the benchmark")
+    b.add_argument("--baseline", metavar="REF", default="",
+                   help="also time the speed scripts under this git commit's tree, side by "
+                        "side (e.g. c198c95) -> baseline.md")
+    b.add_argument("--rounds", type=_bounded("rounds"), default=1,
+                   help="runs of each speed script per tree (default 1)")
     b.set_defaults(func=cmd_bench)
 
     dc = sub.add_parser("docs", help="copy the README-ready results under runs/ into docs/")

@@ -157,8 +157,9 @@ def _per_call(fn, items, repeats=3):
     return best
 
 
-def components(cfg):
-    """Dict of measured component figures."""
+def components(cfg, runs_root="runs/train"):
+    """Dict of measured component figures; 'table1_classifiers': ms per view of the
+    classifiers that Table 1 trained for cfg.workspace in ``runs_root`` (those there)."""
     import torch
 
     from egoloc import workspace
@@ -168,9 +169,11 @@ def components(cfg):
     from egoloc.histogram import HistogramClassifier
     from egoloc.places import GridPlaces
     from egoloc.scene_graph import parse
+    from egoloc import classifiers
+    from egoloc.fileio import ArtifactError
     from egoloc.workspace import SegmentationNoise
 
-    out = {}
+    out = {"workspace": cfg.workspace, "n_train_views": cfg.n_train_views}
     t0 = time.perf_counter()
     ws = workspace.load(cfg.workspace)
     places = GridPlaces(ws)
@@ -186,7 +189,8 @@ def components(cfg):
                                                range(len(views)))
     maps = [parse(noise(v, rng, i)) for v, i in zip(views, ids)]
 
-    train_poses = ws.sample_free_poses(cfg.n_train_views, streams.generator(cfg.seed, "bench_views", 1))
+    train_poses = ws.sample_free_poses(cfg.n_train_views,
+                                       streams.generator(cfg.seed, "bench_views", 1))
     tv, ti = ws.render_many(train_poses, True)
     train_maps = [parse(noise(v, rng, i)) for v, i in zip(tv, ti)]
     y = places.classify(train_poses)
@@ -200,6 +204,13 @@ def components(cfg):
                                                  [gcn.scores(m) for m in maps[:100]])
     hist = HistogramClassifier(places.n_classes).fit(train_maps, y)
     out["histogram_ms_per_view"] = 1e3 * _per_call(hist.scores, maps)
+    out["table1_classifiers"] = {}
+    for name in classifiers.NAMES:                 # what the reproduce's robot really runs
+        try:
+            clf = classifiers.load(cfg.workspace, name, root=runs_root)
+        except (OSError, ArtifactError):           # before make reproduce
+            continue
+        out["table1_classifiers"][name] = 1e3 * _per_call(clf.scores, maps)
 
     out["noise_quality"] = noise_quality(seed=cfg.seed)
     out["node_counts"] = node_counts(seed=cfg.seed)
@@ -325,11 +336,18 @@ def summary_markdown(c):
         ("segmentation noise", f"{c['noise_ms_per_view']:.2f} ms/view", "simulator side"),
         ("scene parsing", f"{c['parses_per_s']:.0f} parses/s",
          f"{c['nodes_per_map']:.1f} nodes per map"),
-        ("GCN single view (numpy fast path)", f"{c['gcn_fast_ms_per_view']:.3f} ms/view",
+        (f"GCN single view (numpy fast path; the bench's own, {c.get('n_train_views', '?')} "
+         "training views)", f"{c['gcn_fast_ms_per_view']:.3f} ms/view",
          f"plain torch forward {c['gcn_torch_ms_per_view']:.3f} ms: "
          f"{c['gcn_torch_over_fast']:.1f}x slower"),
         ("reciprocal ranks", f"{c['reciprocal_ranks_ms']:.3f} ms", ""),
-        ("histogram single view", f"{c['histogram_ms_per_view']:.3f} ms/view", ""),
+        ("histogram single view (the bench's own)", f"{c['histogram_ms_per_view']:.3f} ms/view",
+         ""),
+    ] + [
+        (f"Table 1's {name} ({c['workspace']}, runs/train), single view", f"{ms:.3f} ms/view",
+         "the classifier the reproduce's robot runs")
+        for name, ms in c.get("table1_classifiers", {}).items()
+    ] + [
         (f"RRPF full update, {pf['n_particles']} particles",
          f"{pf['numba_median_us']:.0f} us median ({pf['numba_best_us']:.0f} best)",
          f"NumPy peer {pf['numpy_median_us']:.0f} us: {pf['numpy_over_numba']:.1f}x slower"),
@@ -466,10 +484,10 @@ def md_table(headers, rows):
             ["| " + " | ".join(str(x) for x in row) + " |" for row in rows])
 
 
-def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
+def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train", baseline=None, rounds=1):
     t0 = time.perf_counter()
     cycles = cycle_timing(cfg, out, runs_root)
-    comp = components(cfg)
+    comp = components(cfg, runs_root)
     comp["wall_seconds"] = time.perf_counter() - t0
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "summary.json"), {"cycles": cycles, "components": comp})
@@ -485,11 +503,15 @@ def run(cfg=BenchConfig(), out="runs/bench", runs_root="runs/train"):
     write_text(os.path.join(out, "summary.md"), md)
     if os.path.exists(os.path.join("runs/table1", "config.json")):   # after make reproduce
         planner_decisions(out=out, runs_root=runs_root)
+    if baseline:
+        from egoloc.experiments import against_baseline
+        md += "\n" + against_baseline.run(out, baseline, rounds)
     return md
 
 
-def main(out="runs/bench"):
-    """``egoloc bench``: the whole benchmark into ``out``; returns summary.md's text."""
+def main(out="runs/bench", baseline=None, rounds=1):
+    """``egoloc bench``: the whole benchmark into ``out`` (and the side by side with the
+    ``baseline`` commit, ``rounds`` runs a tree); returns summary.md's text."""
     from egoloc.fileio import check_output_dir
     check_output_dir(out)
-    return run(out=out)
+    return run(out=out, baseline=baseline, rounds=rounds)
