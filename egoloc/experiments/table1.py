@@ -554,7 +554,7 @@ def check_markdown(extra, config):
              f"{config.n_check_episodes} validation episodes per cell (streams check_starts, "
              "check_episode: neither the test episodes nor those that chose the fixed "
              f"action); planner trained on {config.n_train_episodes} episodes that leave the "
-             "best fixed action once. Top-1 (%) and the paired difference (points, exact "
+             "best fixed action once after a random prefix. Top-1 (%) and the paired difference (points, exact "
              "McNemar p).", "",
              "| classifier | workspace | base action | trained | best fixed | random actions "
              "| trained - fixed | trained - random |", "|---|---|---|---|---|---|---|---|"]

@@ -10,7 +10,8 @@ Table 1 and the policy study drive them alike. One module each:
 - ``lookahead``: one action ahead by simulated outcomes over the classifier's training views
   (``LookAheadPlanner``), the paper's definition of planning, with no learning;
 - ``improved``: one step of policy improvement over the best fixed action, learnt from
-  episodes that leave it once (``ImprovedPlanner``), Table 1's trained planner.
+  episodes that leave it once after a random prefix (``ImprovedPlanner``), Table 1's
+  trained planner.
 
 A new planner is one module here with a class that satisfies ``Planner``.
 """
