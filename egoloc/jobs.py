@@ -21,7 +21,9 @@ kernels give the same results on any number of threads. With no more jobs than c
 threads never exceed the cores. A worker that dies fails the run with a message naming the
 unfinished jobs; a run's results are written only after all of its jobs have returned, and
 every file (a job's too: a classifier, a planner) is written atomically, so nothing is
-half-written, also when Ctrl-C stops the workers.
+half-written, also when Ctrl-C stops the workers. A command killed outright (SIGKILL, or
+SIGTERM to it alone) takes its local workers with it (Linux: the kernel's parent-death
+signal), so none goes on running its jobs.
 """
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ from tqdm import tqdm
 SCHEDULER_ENV = "EGOLOC_SCHEDULER"
 MAX_JOBS = 256
 KILL_WAIT_S = 5.0   # how long a stopped worker may take to clean up before SIGKILL
+PR_SET_PDEATHSIG = 1   # linux/prctl.h
 
 
 def cores():
@@ -71,10 +74,26 @@ def _on_sigterm(signum, frame):
 
 def _worker_signals():
     """Local workers leave Ctrl-C to the parent, which stops them with SIGTERM (no tracebacks
-    of theirs, no temporary files left)."""
+    of theirs, no temporary files left), and get that SIGTERM too when the parent dies
+    without stopping them (killed): no orphan goes on running its jobs."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    _terminate_with_parent(signal.SIGTERM)
+
+
+def _terminate_with_parent(signum):
+    """Linux: have the kernel send ``signum`` to this process when its parent dies
+    (prctl PR_SET_PDEATHSIG); elsewhere nothing. A parent already gone: exit now."""
+    import ctypes
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0)
+    except (OSError, AttributeError):          # no prctl here
+        return
+    if os.getppid() != parent:                 # died before prctl took effect
+        os._exit(128 + signum)
 
 
 def _call(fn, args, numba_threads):

@@ -90,6 +90,48 @@ def test_a_worker_stopped_in_a_job_leaves_no_temporary_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["started"]
 
 
+def _report_pid_and_wait(path):
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(600)
+
+
+_KILLED_PARENT = """
+import sys
+from egoloc.jobs import Runner
+from tests.test_jobs import _report_pid_and_wait
+Runner(2).map(_report_pid_and_wait, [(sys.argv[1] + "/a",), (sys.argv[1] + "/b",)],
+              progress=False)
+"""
+
+
+def test_a_killed_command_leaves_no_worker_running(tmp_path):
+    """SIGKILL to the command (no Ctrl-C, no clean-up of its own): its local workers, in
+    the middle of their jobs, are ended by the kernel's parent-death signal."""
+    import signal
+    import subprocess
+    import sys
+    parent = subprocess.Popen([sys.executable, "-c", _KILLED_PARENT, str(tmp_path)],
+                              cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    deadline = time.time() + 120
+    while len(list(tmp_path.iterdir())) < 2 and time.time() < deadline:
+        time.sleep(0.1)
+    pids = [int((tmp_path / n).read_text()) for n in ("a", "b")]
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(30)
+
+    def alive(pid):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"   # not a zombie
+        except FileNotFoundError:
+            return False
+    deadline = time.time() + 30
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids), pids
+
+
 def test_bad_runner_settings_are_refused(monkeypatch):
     for bad in (0, 1.7, 300, True):
         with pytest.raises(ValueError, match="1..256"):
