@@ -182,6 +182,12 @@ class Runner:
                     if process.is_alive():
                         process.kill()
             pool.shutdown(wait=not kill, cancel_futures=True)
+            if kill:   # let the pool's manager thread finish (it closes its wakeup pipe):
+                # at exit the interpreter's hook writes to that pipe without the pool's
+                # lock, and a close racing with it printed a traceback after Ctrl-C
+                manager = getattr(pool, "_executor_manager_thread", None)
+                if manager is not None:
+                    manager.join(KILL_WAIT_S)
 
     def __repr__(self):
         return (f"Runner(dask {self.scheduler})" if self.scheduler else
