@@ -16,12 +16,12 @@ SCHEDULER ?=
 
 venv: .venv/.installed
 
-# --no-compile: no .pyc for the whole of torch at install (about a minute on 2 cores); the
-# modules that are imported compile on first use
+# (no --no-compile: with PYTHONDONTWRITEBYTECODE=1, as on this machine, every process would
+# then compile torch's sources on each import, and the suite took 7 min instead of 4)
 .venv/.installed: setup.cfg pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
-	$(PIP) install -q --no-compile --disable-pip-version-check torch==2.13.0
-	$(PIP) install -q --no-compile --disable-pip-version-check -e .[dev]
+	$(PIP) install -q --disable-pip-version-check torch==2.13.0
+	$(PIP) install -q --disable-pip-version-check -e .[dev]
 	touch $@
 
 # pytest exit code 5 means "no tests collected": not a failure for an empty selection.
