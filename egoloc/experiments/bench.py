@@ -336,7 +336,7 @@ def summary_markdown(c):
         ("segmentation noise", f"{c['noise_ms_per_view']:.2f} ms/view", "simulator side"),
         ("scene parsing", f"{c['parses_per_s']:.0f} parses/s",
          f"{c['nodes_per_map']:.1f} nodes per map"),
-        (f"GCN single view (numpy fast path; the bench's own, {c.get('n_train_views', '?')} "
+        (f"GCN single view (numpy fast path; the bench's own, {c['n_train_views']} "
          "training views)", f"{c['gcn_fast_ms_per_view']:.3f} ms/view",
          f"plain torch forward {c['gcn_torch_ms_per_view']:.3f} ms: "
          f"{c['gcn_torch_over_fast']:.1f}x slower"),
@@ -346,7 +346,7 @@ def summary_markdown(c):
     ] + [
         (f"Table 1's {name} ({c['workspace']}, runs/train), single view", f"{ms:.3f} ms/view",
          "the classifier the reproduce's robot runs")
-        for name, ms in c.get("table1_classifiers", {}).items()
+        for name, ms in c["table1_classifiers"].items()
     ] + [
         (f"RRPF full update, {pf['n_particles']} particles",
          f"{pf['numba_median_us']:.0f} us median ({pf['numba_best_us']:.0f} best)",
