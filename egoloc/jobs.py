@@ -188,6 +188,8 @@ class Runner:
                 manager = getattr(pool, "_executor_manager_thread", None)
                 if manager is not None:
                     manager.join(KILL_WAIT_S)
+                    from concurrent.futures import process as pool_module
+                    pool_module._threads_wakeups.pop(manager, None)   # nothing left to wake
 
     def __repr__(self):
         return (f"Runner(dask {self.scheduler})" if self.scheduler else
