@@ -14,6 +14,7 @@ import sys
 from egoloc.classifiers import NAMES as CLASSIFIERS
 from egoloc.dataset import TRAIN_VIEWS_PER_CLASS, CLASSES, DatasetConfig
 from egoloc.experiments.longterm import LongtermConfig
+from egoloc.experiments.headroom import KNOWS as HEADROOM_KNOWS, HeadroomConfig
 from egoloc.experiments.policy_study import StudyConfig
 from egoloc.experiments.table1 import MODES, Table1Config
 from egoloc.jobs import JobError
@@ -25,10 +26,11 @@ DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
 # (lowest, highest) value of each kind of integer option; a seed seeds a generator and is
 # never a loop count, an episode index is checked against the run it replays
 LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
-          "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999), "rounds": (1, 20)}
+          "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999), "rounds": (1, 20),
+          "rollouts": (1, 1000), "margin": (0, 999)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
-        "n_kidnappings": "episodes",
+        "n_kidnappings": "episodes", "n_episodes": "episodes", "n_rollouts": "rollouts",
         "epochs": "epochs"}
 
 
@@ -194,6 +196,16 @@ def cmd_study(args):
                                 table1_dir=args.table1, force=args.force, runner=runner)
 
 
+def cmd_headroom(args):
+    from egoloc.experiments import headroom
+    config = headroom.HeadroomConfig(tuple(args.workspaces.split(",")), args.classifier,
+                                     args.n_episodes, n_rollouts=args.n_rollouts,
+                                     knows=args.knows, margin=args.margin)
+    with _runner(args) as runner:
+        return headroom.run(config, out=args.out, runs_root=args.runs,
+                            table1_dir=args.table1, force=args.force, runner=runner)
+
+
 def cmd_peer(args):
     from egoloc.experiments import sb3_peer
     with _runner(args) as runner:
@@ -338,6 +350,24 @@ def build_parser():
     _outputs(st, "study", "runs/policy_study/WS")
     _jobs_options(st)
     st.set_defaults(func=cmd_study)
+
+    hr = sub.add_parser("headroom", help="how much any planner could gain over the best fixed "
+                                         "action: a pose oracle on validation episodes "
+                                         "-> runs/headroom/")
+    hr.add_argument("--workspaces", default=",".join(HeadroomConfig.workspaces),
+                    help="comma-separated presets")
+    _field(hr, "--classifier", HeadroomConfig, "classifier", choices=CLASSIFIERS)
+    _field(hr, "--episodes", HeadroomConfig, "n_episodes")
+    _field(hr, "--rollouts", HeadroomConfig, "n_rollouts")
+    _field(hr, "--knows", HeadroomConfig, "knows", choices=HEADROOM_KNOWS,
+           help="where rollouts start: the true pose (an oracle), the filter's particles, "
+                "or those of its top-1 class")
+    _field(hr, "--margin", HeadroomConfig, "margin", type=_bounded("margin"),
+           help="winning rollouts by which an action must beat the fixed action")
+    hr.add_argument("--table1", default=TABLE1, help="Table 1's best fixed actions")
+    _outputs(hr, "headroom study", "runs/headroom/KNOWS-CLASSIFIER-rR-mM")
+    _jobs_options(hr)
+    hr.set_defaults(func=cmd_headroom)
 
     pe = sub.add_parser("peer", help="the deep-RL peer: stable-baselines3 PPO on Table 1's "
                                      "test episodes -> runs/sb3_peer/")

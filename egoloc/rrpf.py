@@ -471,6 +471,28 @@ class RRPF:
             self._inject(fit)
         self._tie_u = float(self._draw("uniform", 1)[0])
 
+    def snapshot(self):
+        """What ``predict``, ``update`` and ``top1`` read and change, for ``restore`` (a
+        what-if rollout from the current belief); the counters are not part of it."""
+        return {"particles": self._particles.copy(), "cls": self._cls.copy(),
+                "offsets": dict(self._offsets), "tie_u": self._tie_u,
+                "recovery": (self.w_slow, self.w_fast), "restart_rng": self._restart_rng}
+
+    def restore(self, snap, rng=None):
+        """Go back to ``snapshot``'s belief. With ``rng`` the offsets into the pre-drawn
+        motion-noise and resampling pools are drawn from it, as ``reset(rng)`` draws them, so
+        that rollouts from one snapshot are independent; a pool that runs out restarts from
+        ``rng``."""
+        self._particles, self._cls = snap["particles"].copy(), snap["cls"].copy()
+        self._offsets, self._tie_u = dict(snap["offsets"]), snap["tie_u"]
+        self.w_slow, self.w_fast = snap["recovery"]
+        self._restart_rng = snap["restart_rng"]
+        if rng is not None:
+            for kind, pool in self._pools.items():
+                self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
+            self._restart_rng = rng
+        self._pooled_fresh = False
+
     def reset_uniform(self):
         """A global relocalisation request: particles uniform again, every score and the
         recovery averages forgotten (``reset`` without an episode's generator keeps the
@@ -564,6 +586,16 @@ class RRPF:
         """(n, 3) particle poses (x, y, theta in [0, 2 pi)), for drawing."""
         x, y, c, s = self._particles[:4]
         return np.column_stack([x, y, np.mod(np.arctan2(s, c), 2 * np.pi)])
+
+    def sample_poses(self, rng, n=1, top1_only=False):
+        """(n, 3) particle poses (x, y, theta) drawn with replacement by the filter's
+        resampling weights (uniformly when they are all 0): the belief as the filter weighs it.
+        ``top1_only``: uniformly from the particles of the filter's top-1 class (the belief
+        reduced to its estimate)."""
+        w = (self._cls == self.top1()).astype(np.float64) if top1_only else self._weights()
+        total = w.sum()
+        pick = rng.choice(self.n, n, p=w / total) if total > 0 else rng.integers(0, self.n, n)
+        return self.poses()[pick]
 
     def state(self):
         """Copies of the particle arrays: x, y, c, s, score (float64) and cls (int32)."""

@@ -34,6 +34,7 @@ STREAMS = {
     "train_episode": 20, "test_episode": 30, "longterm": 40, "fixed_choice": 41,
     "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "check_episode": 61, "bootstrap": 62,
     "kidnap": 70,
+    "headroom_rollout": 71,      # index: episode, decision, rollout; the oracle's what-ifs
     # benchmarks and pictures (egoloc.experiments.bench, lab_*, demo)
     "bench_views": 52,           # index: which view set; poses of the component timings
     "bench_view_noise": 53,      # index: which view set; their segmentation noise

@@ -27,6 +27,7 @@ PUBLISHED = {
     "kidnap/*/kidnap.md": "kidnap_*.md",
     "kidnap/*/recovery.png": "kidnap_recovery_*.png",
     "speedup/speedup.md": "speedup.md",
+    "headroom/*/headroom.md": "headroom_*.md",
     "histogram_study/*/study.md": "histogram_study_*.md",
     "histogram_study/*/curve.png": "histogram_study_*.png",
 }
