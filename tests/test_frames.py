@@ -250,6 +250,7 @@ def test_export_refuses_an_existing_folder_and_a_bad_lattice(recording, tmp_path
     assert not (tmp_path / "x").exists() and os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_the_commands_run_a_recording_end_to_end(tmp_path, monkeypatch, capsys):
     """export -> reproduce --quick (dataset, both classifiers, single-view evaluation, planner,
     all three modes) -> episode, on a 1 m lattice of ws806, in a scratch folder."""

@@ -157,18 +157,36 @@ def _table1(root, runner):
     return {name: (out / name).read_bytes() for name in ("metrics.json", "episodes.csv")}
 
 
-def test_table1_is_byte_identical_in_process_on_2_workers_and_on_dask(tmp_path, monkeypatch):
-    distributed = pytest.importorskip("distributed")
-    monkeypatch.setattr(dataset, "JOB_BLOCKS", 1)     # dataset jobs of 500 views
-    monkeypatch.setattr(table1, "TEST_BLOCK", 12)     # 2 blocks of test episodes per mode
-    one = _table1(tmp_path / "one", Runner(1))
+@pytest.fixture(scope="module")
+def tiny_in_process(tmp_path_factory):
+    """The TINY Table 1 in this process, in dataset jobs of 500 views and 2 blocks of test
+    episodes per mode (the layout the runner tests compare)."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(dataset, "JOB_BLOCKS", 1)
+    mp.setattr(table1, "TEST_BLOCK", 12)
+    root = tmp_path_factory.mktemp("one")
+    yield root, _table1(root, Runner(1))
+    mp.undo()
+
+
+def test_table1_is_byte_identical_in_process_and_on_2_workers(tiny_in_process, tmp_path,
+                                                              monkeypatch):
+    monkeypatch.setattr(dataset, "JOB_BLOCKS", 1)
+    monkeypatch.setattr(table1, "TEST_BLOCK", 12)
     with Runner(2) as runner:
-        two = _table1(tmp_path / "two", runner)
+        assert _table1(tmp_path, runner) == tiny_in_process[1]
+    assert tiny_in_process[1]["episodes.csv"].count(b"\n") == 1 + 2 * len(table1.MODES) * 24
+
+
+@pytest.mark.slow
+def test_table1_is_byte_identical_on_dask(tiny_in_process, tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(dataset, "JOB_BLOCKS", 1)
+    monkeypatch.setattr(table1, "TEST_BLOCK", 12)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        on_dask = _table1(tmp_path / "dask", Runner(scheduler=cluster.scheduler_address))
-    assert one == two == on_dask
-    assert one["episodes.csv"].count(b"\n") == 1 + 2 * len(table1.MODES) * 24
+        on_dask = _table1(tmp_path, Runner(scheduler=cluster.scheduler_address))
+    assert on_dask == tiny_in_process[1]
 
 
 def _damage(path):
@@ -177,10 +195,14 @@ def _damage(path):
     path.write_bytes(bytes(data))
 
 
-def test_a_rerun_reuses_what_it_made_and_announces_what_is_damaged(tmp_path, capfd):
+def test_a_rerun_reuses_what_it_made_and_announces_what_is_damaged(tiny_in_process, tmp_path,
+                                                                   capfd):
+    """A copy of the in-process run (made in other job blocks, which change no result)."""
+    import shutil
     from egoloc.experiments.common import planner_path
     from egoloc.fileio import ArtifactError
-    first = _table1(tmp_path, Runner(1))
+    made, first = tiny_in_process
+    shutil.copytree(made, tmp_path, dirs_exist_ok=True)
     out = tmp_path / "table1"
     again = _table1(tmp_path, Runner(1))
     saved = json.loads((out / "timing.json").read_text())

@@ -1,6 +1,7 @@
 """The five preset apartments standing in for the paper's HM3D scenes, and ``generate``."""
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -21,11 +22,21 @@ PRESETS = {
 
 def generate(seed, nx=8, ny=6, cell_m=2.0, name=None):
     """A new random apartment of ``nx`` x ``ny`` cells of ``cell_m`` metres; same seed and
-    size give identical geometry."""
+    size give identical geometry (built once per process: ``_layout``)."""
     if nx < 3 or ny < 3:
         raise ValueError(f"an apartment needs at least 3 x 3 cells, got {nx} x {ny}")
+    boxes, rooms = _layout(int(seed), int(nx), int(ny), float(cell_m))
+    return Workspace(boxes.copy(), name or f"gen{seed}", rooms)
+
+
+@functools.lru_cache(maxsize=16)
+def _layout(seed, nx, ny, cell_m):
+    """(boxes (n, 7), copied by the caller, and rooms) of ``generate``'s apartment: the drawn layout,
+    less the furniture that leaves a grid cell without free space or cuts off a free pocket.
+    Kept per process: every job of a run loads its preset, and the pruning builds the
+    workspace about ten times."""
     boxes, rooms, furniture = build_apartment(nx, ny, seed, cell_m)
-    name = name or f"gen{seed}"
+    name = "pruning"
     keep = np.ones(len(boxes), bool)
     ws = Workspace(boxes, name, rooms)
     # drop furniture (largest first) from any grid cell left without free space
@@ -42,7 +53,7 @@ def generate(seed, nx=8, ny=6, cell_m=2.0, name=None):
     while (beside := _beside_pockets(ws, boxes, [i for i in furniture if keep[i]])):
         keep[min(beside, key=lambda i: _footprint(boxes[i]))] = False
         ws = Workspace(boxes[keep], name, rooms)
-    return ws
+    return ws.boxes, tuple(ws.rooms)
 
 
 def _footprint(box):
