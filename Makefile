@@ -16,12 +16,20 @@ SCHEDULER ?=
 
 venv: .venv/.installed
 
-# (no --no-compile: with PYTHONDONTWRITEBYTECODE=1, as on this machine, every process would
-# then compile torch's sources on each import, and the suite took 7 min instead of 4)
+# pip installs without byte-compiling and compileall compiles the packages afterwards, torch's
+# beside the install of the rest and the remainder on both cores (pip's own pass is serial).
+# They must be compiled at install: with PYTHONDONTWRITEBYTECODE=1, as on this machine, every
+# process would otherwise compile torch's sources on each import (the suite took 7 min, not 4).
+# torch's py312_intrinsics.py is Python 3.12 syntax, which pip's pass skips silently too.
+PIP_INSTALL := $(PIP) install -q --disable-pip-version-check --no-compile
+COMPILE := $(PY) -m compileall -q -x py312_intrinsics
 .venv/.installed: setup.cfg pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
-	$(PIP) install -q --disable-pip-version-check torch==2.13.0
-	$(PIP) install -q --disable-pip-version-check -e .[dev]
+	$(PIP_INSTALL) torch==2.13.0
+	site=$$($(PY) -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'); \
+	  $(COMPILE) $$site/torch > /dev/null & \
+	  $(PIP_INSTALL) -e .[dev]; rc=$$?; wait; \
+	  [ $$rc -eq 0 ] && $(COMPILE) -j 2 $$site
 	touch $@
 
 # pytest exit code 5 means "no tests collected": not a failure for an empty selection.
