@@ -216,7 +216,6 @@ def test_concurrent_writers_and_failures_leave_no_temporary_files(tmp_path):
     assert files_under(tmp_path) == ["view.png"] and target.read_bytes() in payloads
 
 
-@pytest.mark.slow
 def test_ctrl_c_during_a_dataset_build_is_one_line_and_leaves_nothing(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # SIGINT back to its default in the child: a suite started in the background of a

@@ -24,7 +24,6 @@ n_train_episodes = 10
 """
 
 
-@pytest.mark.slow
 def test_a_sweep_writes_one_row_per_run_and_resumes(tmp_path, capsys, monkeypatch):
     path = tmp_path / "tiny.toml"
     path.write_text(SPEC)
