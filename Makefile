@@ -33,18 +33,19 @@ COMPILE := $(PY) -m compileall -q -x py312_intrinsics
 	touch $@
 
 # pytest exit code 5 means "no tests collected": not a failure for an empty selection.
-# -n: one pytest worker per core (pytest-xdist); the Numba cache is shared between them.
+# -n: one pytest worker per core (pytest-xdist); the Numba cache is shared between them;
+# loadscope: a module's tests stay on one worker, so its module fixtures are built once.
 # One torch / OpenMP / BLAS thread per worker: each worker's threads would otherwise spin
 # against the other workers' on every core. Numba keeps its threads, so the tests that
 # compare job runners still run its kernels on different thread counts.
 TEST_WORKERS ?= auto
 ONE_THREAD := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 test: venv
-	$(ONE_THREAD) $(PY) -m pytest -q -n $(TEST_WORKERS) tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
+	$(ONE_THREAD) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadscope tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
 # every test, the slow ones too
 test-all: venv
-	$(ONE_THREAD) $(PY) -m pytest -q -n $(TEST_WORKERS) -m "" tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
+	$(ONE_THREAD) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadscope -m "" tests; rc=$$?; [ $$rc -eq 5 ] && exit 0; exit $$rc
 
 demo: venv
 	$(PY) -m egoloc demo -o runs/demo
