@@ -414,9 +414,7 @@ class RRPF:
         resampling come from it, so an episode replays alike whatever ran before it."""
         if rng is not None:
             u = rng.random((4, self.n))
-            for kind, pool in self._pools.items():
-                self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
-            self._restart_rng = rng
+            self._offsets_from(rng)
             self.w_slow = self.w_fast = 0.0        # a new task: no recovery history
         else:
             u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
@@ -488,10 +486,15 @@ class RRPF:
         self.w_slow, self.w_fast = snap["recovery"]
         self._restart_rng = snap["restart_rng"]
         if rng is not None:
-            for kind, pool in self._pools.items():
-                self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
-            self._restart_rng = rng
+            self._offsets_from(rng)
         self._pooled_fresh = False
+
+    def _offsets_from(self, rng):
+        """Offsets into the pre-drawn pools from ``rng``, which also restarts a pool that
+        runs out."""
+        for kind, pool in self._pools.items():
+            self._offsets[kind] = int(rng.integers(0, pool.shape[0]))
+        self._restart_rng = rng
 
     def reset_uniform(self):
         """A global relocalisation request: particles uniform again, every score and the

@@ -117,13 +117,13 @@ def _job(cfg, ws_name, runs_root, table1_dir, first, last):
     robot = table1.robot_of(t1, ws_name, cfg.classifier, runs_root)
     base = _base_action(table1_dir, ws_name, cfg.classifier)
     starts = start_poses(robot.ws, last, cfg.seed, "val_starts")
+    robot.planner = FixedAction(base)         # for the paired fixed-action episodes
     oracle, fixed, actions = [], [], []
     for i in range(first, last):
         ok, taken = oracle_episode(robot, starts[i], stream(cfg.seed, "val_episode", i), base,
                                    cfg.n_rollouts, cfg.seed, i, cfg.knows, cfg.margin)
         oracle.append(bool(ok))
         actions += taken
-        robot.planner = FixedAction(base)
         fixed.append(bool(robot.episode(starts[i], "active", stream(cfg.seed, "val_episode", i),
                                         episode_index=i).success))
     return {"workspace": ws_name, "first": first, "oracle": oracle, "fixed": fixed,
@@ -180,8 +180,8 @@ def report(rows, cfg):
              f"(egoloc/experiments/headroom.py). Validation episodes {cfg.n_skip}.."
              f"{cfg.n_skip + cfg.n_episodes - 1} (the first {cfg.n_skip} chose the fixed "
              f"action). Top-1 (%) with 95 % Wilson intervals; p: exact paired McNemar.", "",
-             "| preset | fixed action | fixed | rollout planner | planner - fixed | p | decisions off "
-             "the fixed action (%) |", "|---|---|---|---|---|---|---|"]
+             "| preset | fixed action | fixed | rollout planner | planner - fixed | p "
+             "| decisions off the fixed action (%) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['workspace']} | {r['base_action']} | {r['fixed']:.1f} "
                      f"[{r['fixed_ci'][0]:.1f}, {r['fixed_ci'][1]:.1f}] | **{r['oracle']:.1f}** "

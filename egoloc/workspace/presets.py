@@ -31,8 +31,8 @@ def generate(seed, nx=8, ny=6, cell_m=2.0, name=None):
 
 @functools.lru_cache(maxsize=16)
 def _layout(seed, nx, ny, cell_m):
-    """(boxes (n, 7), copied by the caller, and rooms) of ``generate``'s apartment: the drawn layout,
-    less the furniture that leaves a grid cell without free space or cuts off a free pocket.
+    """(boxes (n, 7), copied by the caller, and rooms) of ``generate``'s apartment: the drawn
+    layout, less the furniture that leaves a grid cell without free space or cuts off a free pocket.
     Kept per process: every job of a run loads its preset, and the pruning builds the
     workspace about ten times."""
     boxes, rooms, furniture = build_apartment(nx, ny, seed, cell_m)
