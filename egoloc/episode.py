@@ -8,8 +8,9 @@ One cycle, as the robot runs it::
 
 Modes: ``active`` (the planner chooses; learns when training), ``passive`` (random actions),
 ``single`` (stop after the first viewpoint). The reward is +1 when the filter's top-1 class at
-the last viewpoint is the robot's true class, else -1. Every viewpoint also records the
-filter's metric pose estimate (``RRPF.pose_estimate``) and its position and heading error.
+the last viewpoint is the robot's true class, else -1. The last viewpoint (every viewpoint of a
+recorded episode) also records the filter's metric pose estimate (``RRPF.pose_estimate``) and
+its position and heading error.
 """
 from __future__ import annotations
 
@@ -51,7 +52,8 @@ class Cycle:
     forward: float = 0.0         # metres driven by this cycle's action
     collided: bool = False       # the action's drive was cut short by an obstacle
     unstuck: bool = False        # the planner's action was replaced by a turn in place
-    estimate: tuple = ()         # the filter's pose estimate (x m, y m, theta rad) here
+    estimate: tuple = ()         # the filter's pose estimate (x m, y m, theta rad) here: at
+    #                              the last viewpoint, or at every one of a recorded episode
 
     @property
     def position_error(self):
@@ -133,7 +135,7 @@ class Robot:
             cycle = Cycle(pose.copy(), top1, int(self.places.classify(pose)[0]), action,
                           view if record else None, emap if record else None,
                           self.pf.poses() if record else None, times, unstuck=unstuck,
-                          estimate=self.pf.pose_estimate(top1))
+                          estimate=self.pf.pose_estimate(top1) if last or record else ())
             cycles.append(cycle)
             if last:
                 break

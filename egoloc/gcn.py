@@ -412,7 +412,8 @@ class GCNClassifier:
         return self
 
     def scores(self, emap: EgoMap) -> np.ndarray:
-        """(K,) float64 logits of one map: numpy on the small dense graph (~0.05 ms)."""
+        """(K,) float64 logits of one map: numpy on the small dense graph, the one-hot input
+        layer read as rows of its weights (the same numbers as the product)."""
         w1, b1, w2, b2, wh, bh = self._w
         n = emap.n_nodes
         if n == 0:
@@ -423,7 +424,7 @@ class GCNClassifier:
         a.flat[::n + 1] = 1.0
         dinv = 1.0 / np.sqrt(a.sum(axis=1))
         a *= dinv[:, None] * dinv[None, :]
-        h = np.maximum(a @ (emap.x @ w1) + b1, 0.0)
+        h = np.maximum(a @ w1[emap.x.argmax(axis=1)] + b1, 0.0)   # x is one-hot: rows of w1
         h = np.maximum(a @ (h @ w2) + b2, 0.0)
         pooled = h.mean(axis=0)
         if self.config.readout == "sum+mean":

@@ -50,6 +50,20 @@ def classify_kernel(particles, cls, table, grid, cos_bounds):
 
 
 @njit(cache=True, error_model="numpy")
+def scatter_kernel(particles, which, u, free_ix, free_iy, x0, y0, res):
+    """Pose of particle which[j]: the free raster cell (free_ix, free_iy)[k] picked by the
+    uniform u[0, j], the uniforms u[1, j], u[2, j] inside it (``res`` m cells from the raster
+    origin x0, y0, m), the heading 2 pi u[3, j] as its cosine and sine."""
+    n_free = free_ix.shape[0]
+    for j in range(which.shape[0]):
+        i, k = which[j], min(int(u[0, j] * n_free), n_free - 1)
+        a = 2.0 * np.pi * u[3, j]
+        particles[0, i] = x0 + (free_ix[k] + u[1, j]) * res
+        particles[1, i] = y0 + (free_iy[k] + u[2, j]) * res
+        particles[2, i], particles[3, i] = np.cos(a), np.sin(a)
+
+
+@njit(cache=True, error_model="numpy")
 def turn(c, s, ca, sa, delta):
     """Unit vector (c, s) rotated by the angle with cosine/sine (ca, sa) and then by the small
     angle ``delta`` rad, whose cos/sin come from their Taylor series to delta^8 / delta^9
@@ -418,20 +432,18 @@ class RRPF:
             self.w_slow = self.w_fast = 0.0        # a new task: no recovery history
         else:
             u = self._draw("uniform", 4 * self.n).reshape(4, self.n)
-        self._scatter(slice(None), u)
+        self._scatter(None, u)
         self._particles[4] = 0.0
         self._tie_u = 0.5
 
     def _scatter(self, which, u):
-        """Place particles ``which`` (an index or slice) uniformly over free space from the
-        uniforms ``u`` (4, m): a free raster cell, a position inside it, a heading; their
-        scores are left alone."""
-        k = np.minimum((u[0] * len(self._free_ix)).astype(np.int64), len(self._free_ix) - 1)
-        res, (x0, y0) = self.ws.raster_res, self.ws.raster_origin
-        a = 2.0 * np.pi * u[3]
-        self._particles[0, which] = x0 + (self._free_ix[k] + u[1]) * res
-        self._particles[1, which] = y0 + (self._free_iy[k] + u[2]) * res
-        self._particles[2, which], self._particles[3, which] = np.cos(a), np.sin(a)
+        """Place particles ``which`` (an index array, or None for all) uniformly over free
+        space from the uniforms ``u`` (4, m): a free raster cell, a position inside it, a
+        heading; their scores are left alone."""
+        which = np.arange(self.n) if which is None else which
+        x0, y0 = self.ws.raster_origin
+        scatter_kernel(self._particles, which, u, self._free_ix, self._free_iy, float(x0),
+                       float(y0), float(self.ws.raster_res))
         classify_kernel(self._particles, self._cls, *self.geometry.lookup)
         self._pooled_fresh = False
 
@@ -612,15 +624,27 @@ def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
     the vector still sums to 1 + 1/2 + ... + 1/K; all-equal scores give every class
     H_K / K."""
     scores = np.asarray(scores, np.float64)
-    k = scores.shape[-1]
-    rows = scores.reshape(-1, k)
-    order = np.argsort(-rows, axis=-1, kind="stable")
-    ranked = np.take_along_axis(rows, order, -1)
-    starts = np.ones(ranked.shape, bool)
-    starts[:, 1:] = ranked[:, 1:] != ranked[:, :-1]
-    group = np.cumsum(starts.ravel()) - 1          # tie groups, numbered across rows
-    base = np.tile(1.0 / np.arange(1.0, k + 1.0), len(rows))
-    shared = (np.bincount(group, base) / np.bincount(group))[group].reshape(rows.shape)
-    rr = np.empty_like(shared)
-    np.put_along_axis(rr, order, shared, -1)
+    rows = np.ascontiguousarray(scores.reshape(-1, scores.shape[-1]))
+    rr = np.empty_like(rows)
+    _reciprocal_ranks_into(rows, rr)
     return rr.reshape(scores.shape)
+
+
+@njit(cache=True)
+def _reciprocal_ranks_into(rows, rr):
+    """``reciprocal_ranks`` of each row of ``rows`` (n, K) written into ``rr``: positions in
+    descending score order, a tie's shared value summed over its positions in order."""
+    k = rows.shape[1]
+    for i in range(rows.shape[0]):
+        order = np.argsort(-rows[i], kind="mergesort")
+        first = 0
+        while first < k:
+            end = first + 1
+            while end < k and rows[i, order[end]] == rows[i, order[first]]:
+                end += 1
+            total = 0.0
+            for p in range(first, end):
+                total += 1.0 / (p + 1.0)
+            for p in range(first, end):
+                rr[i, order[p]] = total / (end - first)
+            first = end
