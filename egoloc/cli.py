@@ -200,7 +200,7 @@ def cmd_headroom(args):
     from egoloc.experiments import headroom
     config = headroom.HeadroomConfig(tuple(args.workspaces.split(",")), args.classifier,
                                      args.n_episodes, n_rollouts=args.n_rollouts,
-                                     knows=args.knows, margin=args.margin)
+                                     n_skip=args.n_skip, knows=args.knows, margin=args.margin)
     with _runner(args) as runner:
         return headroom.run(config, out=args.out, runs_root=args.runs,
                             table1_dir=args.table1, force=args.force, runner=runner)
@@ -359,6 +359,9 @@ def build_parser():
     _field(hr, "--classifier", HeadroomConfig, "classifier", choices=CLASSIFIERS)
     _field(hr, "--episodes", HeadroomConfig, "n_episodes")
     _field(hr, "--rollouts", HeadroomConfig, "n_rollouts")
+    _field(hr, "--skip", HeadroomConfig, "n_skip", type=_bounded("index"),
+           help="validation episodes skipped before the first scored one (at least those "
+                "that chose the fixed action)")
     _field(hr, "--knows", HeadroomConfig, "knows", choices=HEADROOM_KNOWS,
            help="where rollouts start: the true pose (an oracle), the filter's particles, "
                 "or those of its top-1 class")

@@ -58,12 +58,19 @@ class Cycle:
     @property
     def position_error(self):
         """Metres between the filter's pose estimate and the true position."""
-        return float(np.hypot(self.estimate[0] - self.pose[0], self.estimate[1] - self.pose[1]))
+        x, y, _ = self._estimate()
+        return float(np.hypot(x - self.pose[0], y - self.pose[1]))
 
     @property
     def heading_error(self):
         """Degrees (0..180) between the estimated and the true heading."""
-        return float(np.degrees(angle_gap(self.estimate[2], self.pose[2])))
+        return float(np.degrees(angle_gap(self._estimate()[2], self.pose[2])))
+
+    def _estimate(self):
+        if not self.estimate:
+            raise ValueError("no pose estimate at this viewpoint: an episode estimates the pose "
+                             "at its last viewpoint, or at every one with record=True")
+        return self.estimate
 
 
 @dataclass

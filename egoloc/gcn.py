@@ -413,7 +413,8 @@ class GCNClassifier:
 
     def scores(self, emap: EgoMap) -> np.ndarray:
         """(K,) float64 logits of one map: numpy on the small dense graph, the one-hot input
-        layer read as rows of its weights (the same numbers as the product)."""
+        layer read as rows of its weights (the same numbers as the product); a map whose
+        node features are not one-hot rows of width in_features is refused."""
         w1, b1, w2, b2, wh, bh = self._w
         n = emap.n_nodes
         if n == 0:
@@ -424,7 +425,7 @@ class GCNClassifier:
         a.flat[::n + 1] = 1.0
         dinv = 1.0 / np.sqrt(a.sum(axis=1))
         a *= dinv[:, None] * dinv[None, :]
-        h = np.maximum(a @ w1[emap.x.argmax(axis=1)] + b1, 0.0)   # x is one-hot: rows of w1
+        h = np.maximum(a @ w1[_feature_ids(emap.x, self.config.in_features)] + b1, 0.0)
         h = np.maximum(a @ (h @ w2) + b2, 0.0)
         pooled = h.mean(axis=0)
         if self.config.readout == "sum+mean":

@@ -630,7 +630,7 @@ def reciprocal_ranks(scores: np.ndarray) -> np.ndarray:
     return rr.reshape(scores.shape)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reciprocal_ranks_into(rows, rr):
     """``reciprocal_ranks`` of each row of ``rows`` (n, K) written into ``rr``: positions in
     descending score order, a tie's shared value summed over its positions in order."""

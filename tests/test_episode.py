@@ -82,3 +82,10 @@ def test_the_recorded_pose_estimate_and_its_errors_match_a_plain_reference(robot
         assert end.position_error == pytest.approx(math.dist((x, y), end.pose[:2]))
         dh = math.degrees(abs(th - end.pose[2])) % 360
         assert end.heading_error == pytest.approx(min(dh, 360 - dh), abs=1e-9)
+    middle = robot.episode(start, "passive", np.random.default_rng(3)).cycles[1]
+    with pytest.raises(ValueError, match="record=True"):
+        middle.position_error
+    recorded = robot.episode(start, "passive", np.random.default_rng(3), record=True).cycles
+    assert all(len(c.estimate) == 3 for c in recorded)
+    assert recorded[-1].estimate == robot.episode(start, "passive", np.random.default_rng(3)
+                                                  ).cycles[-1].estimate

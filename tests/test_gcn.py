@@ -77,6 +77,20 @@ def test_batched_equals_one_by_one_and_fast_path(clf):
     np.testing.assert_allclose(fast, batched, atol=1e-5)
     np.testing.assert_allclose(plain_torch, batched, atol=1e-5)
     assert np.abs(batched).max() > 0.05     # not trivially zero
+    m = maps[2]                              # the fast path's rows of W1 are the product's
+    w1, b1, w2, b2, wh, bh = clf._w
+    src, dst = m.edge_index[:, m.edge_index[0] != m.edge_index[1]]
+    a = np.eye(m.n_nodes, dtype=np.float32) + np.bincount(
+        dst * m.n_nodes + src, minlength=m.n_nodes ** 2).reshape(
+        m.n_nodes, m.n_nodes).astype(np.float32)
+    a *= np.outer(*2 * [1.0 / np.sqrt(a.sum(axis=1))]).astype(np.float32)
+    h = np.maximum(a @ (np.maximum(a @ (m.x @ w1) + b1, 0.0) @ w2) + b2, 0.0)
+    pooled = np.concatenate([h.mean(axis=0)] + [h.sum(axis=0)] * (clf.config.readout != "mean"))
+    np.testing.assert_array_equal(clf.scores(m), (pooled @ wh + bh).astype(np.float64))
+    two_hot = m.x.copy()
+    two_hot[0, (two_hot[0].argmax() + 1) % two_hot.shape[1]] = 1.0
+    with pytest.raises(ValueError, match="one-hot"):
+        clf.scores(EgoMap(two_hot, m.edge_index, m.node_labels, m.boxes))
 
 
 def test_collate_offsets():

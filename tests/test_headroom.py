@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
 
+from egoloc.cli import build_parser, main
 from egoloc.episode import TABLE1_ACTIONS, Robot
 from egoloc.experiments import headroom
+from egoloc.experiments.headroom import HeadroomConfig
 from egoloc.planners import FixedAction
 from egoloc.rrpf import RRPF, reciprocal_ranks
 from egoloc.workspace import SegmentationNoise
@@ -118,3 +120,19 @@ def test_belief_samples_follow_the_filters_weights_and_its_top1(parts):
     assert counts[share == 0].sum() == 0
     top = places.classify(pf.sample_poses(np.random.default_rng(2), 500, top1_only=True))
     assert set(top.tolist()) == {pf.top1()}
+
+
+def test_episodes_that_chose_the_fixed_action_are_never_scored(tmp_path):
+    """A study that would score validation episodes Table 1 used to choose the fixed action is
+    refused before any work; the CLI's --skip sets where scoring starts."""
+    from dataclasses import asdict
+    from egoloc.experiments.table1 import Table1Config
+    from egoloc.fileio import write_json
+    write_json(str(tmp_path / "config.json"), asdict(Table1Config(n_val_episodes=40)))
+    with pytest.raises(ValueError, match="episodes 0..39 chose the fixed action"):
+        headroom.run(HeadroomConfig(n_skip=39), out=str(tmp_path / "out"),
+                     table1_dir=str(tmp_path))
+    assert not (tmp_path / "out").exists()
+    args = build_parser().parse_args(["headroom", "--skip", "450", "--episodes", "7"])
+    assert (args.n_skip, args.n_episodes) == (450, 7)
+    assert main(["headroom", "--skip", "-1"]) == 2

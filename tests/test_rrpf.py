@@ -250,6 +250,27 @@ def test_same_seed_same_particles(ws801, places):
     assert not np.array_equal(states[0]["x"], states[2]["x"])
 
 
+def test_reset_places_particles_by_the_plain_formula(ws801, places):
+    """An episode's reset: particle i in the free raster cell picked by its first uniform, at
+    its next two uniforms inside the cell, heading 2 pi times its fourth; classes as
+    plain_class reads them."""
+    pf = rrpf.RRPF(ws801, places, n_particles=400, seed=0)
+    pf.reset(np.random.default_rng(11))
+    u = np.random.default_rng(11).random((4, 400))      # reset's first draw
+    iy, ix = np.nonzero(ws801.free_map)
+    (x0, y0), res = ws801.raster_origin, ws801.raster_res
+    st = pf.state()
+    for i in range(400):
+        k = min(int(u[0, i] * len(ix)), len(ix) - 1)
+        assert st["x"][i] == x0 + (ix[k] + u[1, i]) * res
+        assert st["y"][i] == y0 + (iy[k] + u[2, i]) * res
+        assert (st["c"][i], st["s"][i]) == (math.cos(2 * math.pi * u[3, i]),
+                                            math.sin(2 * math.pi * u[3, i]))
+        theta = 2 * math.pi * u[3, i]
+        assert st["cls"][i] == plain_class(ws801, places, st["x"][i], st["y"][i], theta)
+    assert (st["score"] == 0).all() and len(set(st["cls"])) > 100
+
+
 def test_episode_replays_alike_when_a_pool_runs_out(ws801, places):
     # a pool of 3 predicts' worth of normals: every episode runs past its end at some offset
     rng = np.random.default_rng(4)

@@ -194,12 +194,17 @@ def run(cfg=HeadroomConfig(), out=None, runs_root="runs/train", table1_dir="runs
         force=False, runner=None):
     """Every chunk of episodes of every preset on ``runner`` (default: every core); writes
     results.json and headroom.md into ``out`` (default runs/headroom/KNOWS-CLASSIFIER-rR-mM,
-    R rollouts, margin M) and returns the markdown."""
+    R rollouts, margin M, and -sS when it skips S validation episodes, not the default) and
+    returns the markdown."""
+    skip = "" if cfg.n_skip == HeadroomConfig.n_skip else f"-s{cfg.n_skip}"
     out = out or os.path.join("runs", "headroom", f"{cfg.knows}-{cfg.classifier}-"
-                                                   f"r{cfg.n_rollouts}-m{cfg.margin}")
+                                                   f"r{cfg.n_rollouts}-m{cfg.margin}{skip}")
     from egoloc import workspace
     from egoloc.jobs import Runner
-    _table1_config(table1_dir)
+    chose = _table1_config(table1_dir).n_val_episodes
+    if cfg.n_skip < chose:
+        raise ValueError(f"validation episodes 0..{chose - 1} chose the fixed action: skip at "
+                         f"least {chose}, got {cfg.n_skip}")
     for ws in cfg.workspaces:           # every input checked before any work starts
         workspace.load(ws)
         _base_action(table1_dir, ws, cfg.classifier)
