@@ -24,7 +24,9 @@ BASELINE = "c198c95"     # the code when the issue "Table 1 from nothing in 30 m
 HERE = os.path.dirname(os.path.abspath(__file__))
 # script -> the figures kept: (key, what it is, unit, whether higher is better)
 FIGURES = {
-    "speed_cycle.py": [("cycle_ms", "robot cycle with its simulator, median", "ms", False),
+    "speed_cycle.py": [("episode_ms", "robot episode with its simulator (4 views), median",
+                        "ms", False),
+                       ("cycle_ms", "robot cycle with its simulator, median", "ms", False),
                        ("robot_ms", "robot cycle without the simulator (A+B+C+D), median",
                         "ms", False),
                        ("render_ms", "render, median", "ms", False),

@@ -171,15 +171,18 @@ def summary(results, cfg, table1_dir):
     return rows
 
 
-def report(rows, cfg):
+def report(rows, cfg, chose):
+    """headroom.md of ``summary``'s rows; ``chose``: the validation episodes that chose the
+    fixed action (Table 1's n_val_episodes)."""
     lines = [f"# Headroom over the best fixed action ({cfg.classifier}, validation episodes)",
              "", f"Rollout planner: one-step improvement over the best fixed action, its "
              f"rollouts starting at {WHERE[cfg.knows]}, {cfg.n_rollouts} what-if rollouts per "
              f"action and decision, leaving the fixed action for one with more than "
              f"{cfg.margin} more wins "
              f"(egoloc/experiments/headroom.py). Validation episodes {cfg.n_skip}.."
-             f"{cfg.n_skip + cfg.n_episodes - 1} (the first {cfg.n_skip} chose the fixed "
-             f"action). Top-1 (%) with 95 % Wilson intervals; p: exact paired McNemar.", "",
+             f"{cfg.n_skip + cfg.n_episodes - 1} (the first {chose} chose the fixed action"
+             + (f"; {cfg.n_skip - chose} more were skipped" if cfg.n_skip > chose else "") +
+             "). Top-1 (%) with 95 % Wilson intervals; p: exact paired McNemar.", "",
              "| preset | fixed action | fixed | rollout planner | planner - fixed | p "
              "| decisions off the fixed action (%) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -219,6 +222,6 @@ def run(cfg=HeadroomConfig(), out=None, runs_root="runs/train", table1_dir="runs
     write_json(os.path.join(out, "results.json"), {"config": asdict(cfg), "rows": rows,
                                                    "results": results,
                                                    "version": results_version()})
-    text = report(rows, cfg)
+    text = report(rows, cfg, chose)
     write_text(os.path.join(out, "headroom.md"), text)
     return text

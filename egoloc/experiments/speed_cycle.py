@@ -29,7 +29,9 @@ def _planner_class():
 
 def cycle_ms(workspace="ws801", n_train=3000, n_episodes=300, n_particles=10_000, seed=0):
     """Per-part and whole-cycle medians (ms) over every cycle of ``n_episodes`` learning
-    episodes, after three untimed warm-up episodes; 'compile_s': the warm-up's seconds."""
+    episodes, and the median whole episode ('episode_ms': the filter's reset, the untimed
+    bookkeeping and every cycle), after three untimed warm-up episodes; 'compile_s': the
+    warm-up's seconds."""
     from egoloc import dataset, workspace as workspaces
     from egoloc.episode import TABLE1_ACTIONS, Robot
     from egoloc.gcn import GCNConfig, train_gcn
@@ -52,15 +54,18 @@ def cycle_ms(workspace="ws801", n_train=3000, n_episodes=300, n_particles=10_000
         robot.episode(starts[n_episodes + i], "active", np.random.default_rng([seed, 1002, i]),
                       episode_index=i, learn=True)
     compile_s = time.perf_counter() - t0
-    rows = []
+    rows, episode_ms = [], []
     for i in range(n_episodes):
+        t0 = time.perf_counter()
         res = robot.episode(starts[i], "active", np.random.default_rng([seed, 1003, i]),
                             episode_index=100 + i, learn=True)
+        episode_ms.append((time.perf_counter() - t0) * 1e3)
         rows += [[c.times.get(p, 0.0) * 1e3 for p in PARTS] for c in res.cycles]
     arr = np.array(rows)
     out = {p + "_ms": float(np.median(arr[:, j])) for j, p in enumerate(PARTS)}
     out.update(cycle_ms=float(np.median(arr.sum(axis=1))),
                robot_ms=float(np.median(arr[:, 2:].sum(axis=1))),
+               episode_ms=float(np.median(episode_ms)),
                n_cycles=len(rows), compile_s=compile_s)
     return out
 
