@@ -368,7 +368,7 @@ def build_parser():
     _field(hr, "--margin", HeadroomConfig, "margin", type=_bounded("margin"),
            help="winning rollouts by which an action must beat the fixed action")
     hr.add_argument("--table1", default=TABLE1, help="Table 1's best fixed actions")
-    _outputs(hr, "headroom study", "runs/headroom/KNOWS-CLASSIFIER-rR-mM")
+    _outputs(hr, "headroom study", "runs/headroom/KNOWS-CLASSIFIER-rR-mM[-sSKIP]")
     _jobs_options(hr)
     hr.set_defaults(func=cmd_headroom)
 

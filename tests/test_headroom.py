@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from egoloc.cli import build_parser, main
+from egoloc.cli import main
 from egoloc.episode import TABLE1_ACTIONS, Robot
 from egoloc.experiments import headroom
 from egoloc.experiments.headroom import HeadroomConfig
@@ -122,9 +122,10 @@ def test_belief_samples_follow_the_filters_weights_and_its_top1(parts):
     assert set(top.tolist()) == {pf.top1()}
 
 
-def test_episodes_that_chose_the_fixed_action_are_never_scored(tmp_path):
+def test_episodes_that_chose_the_fixed_action_are_never_scored(tmp_path, monkeypatch, capsys):
     """A study that would score validation episodes Table 1 used to choose the fixed action is
-    refused before any work; the CLI's --skip sets where scoring starts."""
+    refused before any work, the first episode after them is accepted, and the CLI's --skip
+    reaches the study's config."""
     from dataclasses import asdict
     from egoloc.experiments.table1 import Table1Config
     from egoloc.fileio import write_json
@@ -133,6 +134,12 @@ def test_episodes_that_chose_the_fixed_action_are_never_scored(tmp_path):
         headroom.run(HeadroomConfig(n_skip=39), out=str(tmp_path / "out"),
                      table1_dir=str(tmp_path))
     assert not (tmp_path / "out").exists()
-    args = build_parser().parse_args(["headroom", "--skip", "450", "--episodes", "7"])
-    assert (args.n_skip, args.n_episodes) == (450, 7)
-    assert main(["headroom", "--skip", "-1"]) == 2
+    with pytest.raises(FileNotFoundError, match="no best fixed action"):   # past the check
+        headroom.run(HeadroomConfig(n_skip=40), out=str(tmp_path / "out"),
+                     table1_dir=str(tmp_path))
+    seen = []
+    monkeypatch.setattr(headroom, "run", lambda cfg, **kw: seen.append(cfg) or "")
+    assert main(["headroom", "--skip", "450", "--episodes", "7"]) == 0
+    assert (seen[0].n_skip, seen[0].n_episodes) == (450, 7)
+    assert main(["headroom", "--skip", "-1"]) == 2 and len(seen) == 1
+    assert "--skip: must be an integer in 0.." in capsys.readouterr().err
