@@ -264,9 +264,8 @@ def test_reset_places_particles_by_the_plain_formula(ws801, places):
         k = min(int(u[0, i] * len(ix)), len(ix) - 1)
         assert st["x"][i] == x0 + (ix[k] + u[1, i]) * res
         assert st["y"][i] == y0 + (iy[k] + u[2, i]) * res
-        assert (st["c"][i], st["s"][i]) == (math.cos(2 * math.pi * u[3, i]),
-                                            math.sin(2 * math.pi * u[3, i]))
         theta = 2 * math.pi * u[3, i]
+        assert (st["c"][i], st["s"][i]) == (math.cos(theta), math.sin(theta))
         assert st["cls"][i] == plain_class(ws801, places, st["x"][i], st["y"][i], theta)
     assert (st["score"] == 0).all() and len(set(st["cls"])) > 100
 
