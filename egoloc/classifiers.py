@@ -41,7 +41,7 @@ def fit(name, maps, y, n_classes, seed=0, progress=True, **gcn_params):
         config = GCNConfig(n_classes=n_classes, seed=seed, **gcn_params)
         return GCNClassifier(config, progress=progress).fit(maps, y)
     from egoloc.histogram import HistogramClassifier
-    return HistogramClassifier(n_classes).fit(maps, y)
+    return HistogramClassifier(n_classes).fit(maps, y, seed)
 
 
 def run_dir(workspace, classifier, classes="grid", root="runs/train"):

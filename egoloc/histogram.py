@@ -20,10 +20,12 @@ import numpy as np
 import scipy.sparse
 from numba import njit
 
+from egoloc import streams
 from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_LABELS, EgoMap
 
-FORMAT_VERSION = 3   # 2: a checksummed egoloc.fileio artifact; 3: method, C, logistic weights
+FORMAT_VERSION = 4   # 2: a checksummed egoloc.fileio artifact; 3: method, C, logistic weights;
+#                      4: from SGD_FROM views the logistic weights are fit by minibatch SGD
 KIND = "classifier/histogram"
 N_BINS = N_LABELS ** 3
 NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
@@ -33,7 +35,13 @@ MARGIN = 1e-4       # slack of the bounds for their float32 rounding (at most ~1
 BASIS_SAMPLE = 8192 # descriptors, evenly spaced, whose Gram matrix gives P
 METHODS = ("logistic", "nearest")
 DEFAULT_METHOD = "logistic"   # what ``egoloc train`` and Table 1 fit
-FIT_EPOCHS = 20     # SAGA epochs of the logistic regression (docs/design/classifiers.md)
+SGD_FROM = 20_000   # training views from which the logistic fit is SGD (below: SAGA)
+SAGA_EPOCHS = 20    # SAGA's budget (docs/design/classifiers.md)
+FIT_EPOCHS = 20     # SGD's budget: epochs, FIT_BATCH views a step
+FIT_BATCH = 512     # views a step
+FIT_LR = 100.0      # the first step's rate, on features of unit norm
+FIT_MOMENTUM = np.float32(0.9)
+DIVERGED = 1.1      # an epoch's mean loss above this many times the start's: the fit diverged
 UNSEEN = -1e9       # intercept of a class without training views: below any logit
 
 
@@ -210,31 +218,99 @@ def _best_per_class(desc, basis, near, far, res_near, res_all, class_ptr, ptr, b
     return kept
 
 
-def _logistic(desc, y, n_classes, c):
-    """(coef (K, 1000), intercept (K,)) of scikit-learn's multinomial logistic regression on
-    the Hellinger features of training descriptors desc, each distinct (descriptor, class)
-    once with its count as weight (the same objective), fit by FIT_EPOCHS epochs of SAGA
-    (seeded; a budget, not convergence); classes without training views get weights 0 and
-    intercept UNSEEN."""
+def _logistic(desc, y, n_classes, c, seed=0, epochs=FIT_EPOCHS, batch=FIT_BATCH):
+    """(coef (K, 1000), intercept (K,)) of scikit-learn's multinomial logistic regression
+    objective (C times the summed cross-entropy plus half the squared weights) on the
+    Hellinger features of training descriptors desc. Below SGD_FROM training views it is fit
+    by scikit-learn's SAGA (SAGA_EPOCHS epochs, seeded; each distinct (descriptor, class)
+    once with its count as weight, the same objective), from SGD_FROM on by ``_sgd_fit``
+    (``epochs`` of ``batch`` views; docs/design/classifiers.md); both are budgets, not
+    convergence. Classes without training views get weights 0 and intercept UNSEEN."""
+    coef, intercept = np.zeros((n_classes, N_BINS), np.float32), np.full(n_classes, UNSEEN)
+    seen = np.unique(y)
+    if len(seen) < 2:      # nothing to tell apart: the seen class, or none, ranks first
+        intercept[seen] = 0.0
+        return coef, intercept
+    if len(y) < SGD_FROM:
+        coef[seen], intercept[seen] = _saga(desc, y, c, seed)
+        return coef, intercept
+    live = np.flatnonzero(desc.any(axis=0))
+    x = np.ascontiguousarray(hellinger(desc[:, live]))   # the dropped bins are 0 in every row
+    w, b = _sgd_fit(x, np.searchsorted(seen, y), len(seen), c, seed, epochs, batch)
+    coef[np.ix_(seen, live)], intercept[seen] = w.T, b
+    return coef, intercept
+
+
+def _saga(desc, y, c, seed):
+    """(coef (k, 1000), intercept (k,)) over the k classes of y by scikit-learn's SAGA,
+    SAGA_EPOCHS epochs, on distinct (descriptor, class) pairs weighted by their counts."""
     import warnings
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.linear_model import LogisticRegression
-    coef, intercept = np.zeros((n_classes, N_BINS), np.float32), np.full(n_classes, UNSEEN)
-    if len(np.unique(y)) < 2:      # nothing to tell apart: the seen class, or none, ranks first
-        intercept[np.unique(y)] = 0.0
-        return coef, intercept
     source, classes, count = _distinct_pairs(desc, y)
-    model = LogisticRegression(C=c, solver="saga", max_iter=FIT_EPOCHS, random_state=0)
+    model = LogisticRegression(C=c, solver="saga", max_iter=SAGA_EPOCHS, random_state=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         model.fit(scipy.sparse.csr_matrix(hellinger(desc[source])), classes,
                   sample_weight=count)
     if len(model.classes_) == 2:    # scikit-learn's binary model: one row, for classes_[1]
-        coef[model.classes_[1]], intercept[model.classes_[1]] = model.coef_[0], model.intercept_[0]
-        intercept[model.classes_[0]] = 0.0
-    else:
-        coef[model.classes_], intercept[model.classes_] = model.coef_, model.intercept_
-    return coef, intercept
+        return (np.stack([np.zeros(N_BINS), model.coef_[0]]),
+                np.array([0.0, model.intercept_[0]]))
+    return model.coef_, model.intercept_
+
+
+def _sgd_fit(x, target, k, c, seed, epochs=FIT_EPOCHS, batch=FIT_BATCH):
+    """``_sgd`` from the rate FIT_LR; a fit that diverges starts again at a tenth of the
+    rate (at most five times)."""
+    for rate in FIT_LR / 10.0 ** np.arange(6):
+        fit = _sgd(x, target, k, c, seed, rate, epochs, batch)
+        if fit is not None:
+            return fit
+    raise ValueError(f"the logistic fit diverged from every rate down to {rate:g}")
+
+
+def _sgd(x, target, k, c, seed, first_rate, epochs=FIT_EPOCHS, batch=FIT_BATCH):
+    """(w (bins, k), b (k,)) float32 minimising the mean cross-entropy of softmax(x w + b)
+    against ``target`` plus |w|^2 / (2 c n) by minibatch SGD: every row of x once an epoch in
+    an order from the ``histogram_fit`` stream of ``seed``, ``batch`` rows a step, Nesterov
+    momentum FIT_MOMENTUM, the rate falling linearly from ``first_rate`` to 0 over ``epochs``
+    epochs (a budget, not convergence). None when it
+    diverges: an epoch's mean batch loss not finite or above DIVERGED times its start, log k
+    (the loss of zero weights; the first steps may overshoot for a while)."""
+    from threadpoolctl import threadpool_limits
+    n = len(target)
+    w, b = np.zeros((x.shape[1], k), np.float32), np.zeros(k, np.float32)
+    w_velocity, b_velocity = np.zeros_like(w), np.zeros_like(b)
+    steps = epochs * -(-n // batch)
+    decay = np.float32(1.0 / (c * n))
+    rng = streams.generator(seed, "histogram_fit")
+    step = 0
+    with threadpool_limits(1, user_api="blas"):   # one core; a second thread only waits
+        while step < steps:
+            order, losses = rng.permutation(n), []
+            for start in range(0, n, batch):
+                if step == steps:
+                    break
+                rows = order[start:start + batch]
+                xb, right = x[rows], (np.arange(len(rows)), target[rows])
+                z = xb @ w + b
+                z -= z.max(axis=1, keepdims=True)
+                p = np.exp(z)
+                total = p.sum(axis=1)
+                losses.append(np.mean(np.log(total) - z[right]))
+                p /= total[:, None]
+                p[right] -= 1.0                # the batch's d(cross-entropy)/dz, summed
+                p /= np.float32(len(rows))
+                w_grad, b_grad = xb.T @ p + decay * w, p.sum(axis=0)
+                rate = np.float32(first_rate * (1.0 - step / steps))
+                for value, velocity, grad in ((w, w_velocity, w_grad), (b, b_velocity, b_grad)):
+                    velocity *= FIT_MOMENTUM
+                    velocity += grad
+                    value -= rate * (grad + FIT_MOMENTUM * velocity)
+                step += 1
+            if not np.mean(losses) <= DIVERGED * np.log(k):    # NaN too
+                return None
+    return w, b
 
 
 def hellinger(desc) -> np.ndarray:
@@ -259,8 +335,8 @@ class HistogramClassifier:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         self.n_classes, self.method, self.C = n_classes, method, float(C)
 
-    def fit(self, maps: list[EgoMap], y: np.ndarray) -> "HistogramClassifier":
-        """Learn from maps and their class ids y."""
+    def fit(self, maps: list[EgoMap], y: np.ndarray, seed: int = 0) -> "HistogramClassifier":
+        """Learn from maps and their class ids y (``seed``: the logistic fit's shuffles)."""
         y = np.asarray(y, np.int64)
         if len(maps) != len(y):
             raise ValueError(f"{len(maps)} maps but {len(y)} labels")
@@ -268,7 +344,7 @@ class HistogramClassifier:
             raise ValueError(f"labels must be in 0..{self.n_classes - 1}")
         desc = _descriptors(maps)
         return self._set(desc, y) if self.method == "nearest" else self._set_linear(
-            *_logistic(desc, y, self.n_classes, self.C))
+            *_logistic(desc, y, self.n_classes, self.C, seed))
 
     def _set_linear(self, coef, intercept):
         """Keep the logistic model: coef_ (K, 1000) float32 and intercept_ (K,) float64."""

@@ -25,6 +25,8 @@ STREAMS = {
     "noise_views": 5,            # per-view draws when the caller gives no generator
     "export_noise": 14,          # per-view noise of a perceived recording (egoloc export)
     "export_poses": 15,          # random poses of a recording
+    # the classifiers
+    "histogram_fit": 16,         # the logistic regression's minibatch shuffles
     # the robot
     "filter": 6,                 # the particle filter's scatter, motion noise, resampling
     "planner": 7,                # exploration

@@ -178,9 +178,10 @@ def test_duplicate_descriptors_tie_exactly(perceived_ws806):
 
 
 def test_logistic_is_near_scikit_learns_optimum(synthetic_places):
-    """The logistic scores are linear in the Hellinger features, and the budgeted fit (on
-    distinct (view, class) pairs weighted by their counts) ranks like scikit-learn's
-    converged optimum on every training view; classes without views rank last."""
+    """The logistic scores are linear in the Hellinger features, and the budgeted fit of a
+    small training set (SAGA on distinct (view, class) pairs weighted by their counts) ranks
+    like scikit-learn's converged optimum on held-out views; classes without views rank
+    last."""
     import scipy.sparse
     from sklearn.linear_model import LogisticRegression
     maps, y = synthetic_places
@@ -208,3 +209,25 @@ def test_logistic_with_two_classes_and_with_one(synthetic_places):
     assert (s[s.any(axis=1), 2] == UNSEEN).all()                 # empty views score all 0
     one = HistogramClassifier(3, "logistic").fit(maps[:5], np.ones(5, np.int64)).scores(maps[0])
     assert one.argmax() == 1 and one[0] == one[2] == UNSEEN
+
+
+def test_sgd_fit_ranks_like_scikit_learns_optimum_and_starts_again_where_it_diverges(
+        synthetic_places):
+    """egoloc's SGD (the fit from SGD_FROM views) on a small set: at FIT_LR it diverges here
+    (an epoch's mean loss passes 1.1 log k), so ``_sgd_fit`` gives the fit at a tenth of the
+    rate with the same shuffles; given enough epochs, that ranks held-out views like
+    scikit-learn's converged optimum of the same objective."""
+    from sklearn.linear_model import LogisticRegression
+    from egoloc.histogram import FIT_LR, _descriptors, _sgd, _sgd_fit
+    maps, y = synthetic_places
+    desc = _descriptors(maps)
+    live = np.flatnonzero(desc.any(axis=0))
+    x = np.ascontiguousarray(hellinger(desc[:, live]))
+    assert _sgd(x[:200], y[:200], 6, 10.0, 0, FIT_LR, epochs=300) is None
+    w, b = _sgd_fit(x[:200], y[:200], 6, 10.0, 0, epochs=300)
+    slower = _sgd(x[:200], y[:200], 6, 10.0, 0, FIT_LR / 10, epochs=300)
+    np.testing.assert_array_equal(w, slower[0])
+    np.testing.assert_array_equal(b, slower[1])
+    ref = LogisticRegression(C=10.0, max_iter=1000, tol=1e-8).fit(x[:200], y[:200])
+    best = ref.decision_function(x[200:]).argmax(axis=1)
+    assert np.mean((x[200:] @ w + b).argmax(axis=1) == best) >= 0.95

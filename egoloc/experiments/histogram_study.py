@@ -206,32 +206,50 @@ def _split(workspace, config, data_root, progress, runner):
 
 
 def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
-               saga_epochs=(10, 20), data_root="data", progress=True, runner=None):
-    """Validation top-1 and fit seconds of the Hellinger logistic regression at C = c against
-    its fit budget (L-BFGS iterations, SAGA epochs), for choosing the default solver: writes
-    KEY-fit-budget.md and .json to ``out``; returns the rows."""
+               saga_epochs=(10, 20), sgd=((10, 256), (20, 512)), data_root="data",
+               progress=True, runner=None):
+    """Validation top-1 and fit CPU seconds of the Hellinger logistic regression at C = c
+    against its solver and fit budget: scikit-learn's L-BFGS (iterations) and SAGA (epochs),
+    and egoloc's minibatch SGD (``histogram._logistic``) at (epochs, batch) pairs ``sgd``;
+    for choosing the default solver. Writes KEY-fit-budget.md and .json to ``out``; returns
+    the rows."""
     from sklearn.linear_model import LogisticRegression
+    from egoloc import histogram
     from egoloc.workspace.frames import key
     maps, y, n_classes, n_fit = _split(workspace, config, data_root, progress, runner)
-    x = scipy.sparse.csr_matrix(features(_descriptors(maps), "hellinger"))
+    desc = _descriptors(maps)
+    x = scipy.sparse.csr_matrix(features(desc, "hellinger"))
     rows = []
+
+    def add(solver, budget, scores, t0):
+        acc = topk_accuracy(scores, y[n_fit:])
+        rows.append({"solver": solver, "budget": budget, "val_top1": acc[1],
+                     "val_top5": acc[5], "seconds": time.process_time() - t0})
+
     for solver, budgets in (("lbfgs", lbfgs_iters), ("saga", saga_epochs)):
         for n in budgets:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             model = LogisticRegression(C=c, solver=solver, max_iter=n,
                                        random_state=config.seed)
-            s = _linear_scores(model, x[:n_fit], y[:n_fit], x[n_fit:], n_classes)
-            acc = topk_accuracy(s, y[n_fit:])
-            rows.append({"solver": solver, "max_iter": n, "val_top1": acc[1],
-                         "val_top5": acc[5], "seconds": time.perf_counter() - t0})
+            add(solver, n, _linear_scores(model, x[:n_fit], y[:n_fit], x[n_fit:], n_classes),
+                t0)
+    for epochs, batch in sgd:
+        t0 = time.process_time()
+        clf = histogram.HistogramClassifier(n_classes, "logistic", c)._set_linear(
+            *histogram._logistic(desc[:n_fit], y[:n_fit], n_classes, c, config.seed, epochs,
+                                 batch))
+        add("sgd", f"{epochs} epochs of {batch}", clf._scores(desc[n_fit:]), t0)
     os.makedirs(out, exist_ok=True)
     stem = os.path.join(out, key(workspace))
-    write_json(f"{stem}-fit-budget.json", {"workspace": key(workspace), "C": c, "rows": rows})
+    write_json(f"{stem}-fit-budget.json", {"workspace": key(workspace), "C": c,
+                                            "n_fit": n_fit, "n_val": len(y) - n_fit,
+                                            "rows": rows})
     write_text(f"{stem}-fit-budget.md", "\n".join(
-        [f"# {key(workspace)}: Hellinger logistic regression (C = {c:g}) by fit budget", "",
-         "| solver | max_iter | top-1 | top-5 | fit s |", "|---|---|---|---|---|"]
-        + [f"| {r['solver']} | {r['max_iter']} | {100 * r['val_top1']:.1f} | "
-           f"{100 * r['val_top5']:.1f} | {r['seconds']:.0f} |" for r in rows]) + "\n")
+        [f"# {key(workspace)}: Hellinger logistic regression (C = {c:g}) by solver and budget",
+         "", f"{n_fit} fitting views, {len(y) - n_fit} validation views; fit CPU seconds.", "",
+         "| solver | budget | top-1 | top-5 | fit CPU s |", "|---|---|---|---|---|"]
+        + [f"| {r['solver']} | {r['budget']} | {100 * r['val_top1']:.2f} | "
+           f"{100 * r['val_top5']:.2f} | {r['seconds']:.0f} |" for r in rows]) + "\n")
     return rows
 
 
