@@ -218,20 +218,24 @@ def _best_per_class(desc, basis, near, far, res_near, res_all, class_ptr, ptr, b
     return kept
 
 
-def _logistic(desc, y, n_classes, c, seed=0, epochs=FIT_EPOCHS, batch=FIT_BATCH):
+def _logistic(desc, y, n_classes, c, seed=0, solver=None, epochs=FIT_EPOCHS,
+              batch=FIT_BATCH):
     """(coef (K, 1000), intercept (K,)) of scikit-learn's multinomial logistic regression
     objective (C times the summed cross-entropy plus half the squared weights) on the
-    Hellinger features of training descriptors desc. Below SGD_FROM training views it is fit
-    by scikit-learn's SAGA (SAGA_EPOCHS epochs, seeded; each distinct (descriptor, class)
-    once with its count as weight, the same objective), from SGD_FROM on by ``_sgd_fit``
-    (``epochs`` of ``batch`` views; docs/design/classifiers.md); both are budgets, not
-    convergence. Classes without training views get weights 0 and intercept UNSEEN."""
+    Hellinger features of training descriptors desc, fit by ``solver``: "saga",
+    scikit-learn's SAGA (SAGA_EPOCHS epochs, seeded; each distinct (descriptor, class) once
+    with its count as weight, the same objective), or "sgd", ``_sgd_fit`` (``epochs`` of
+    ``batch`` views); both are budgets, not convergence. None (the default): SAGA below
+    SGD_FROM training views, SGD from there (docs/design/classifiers.md). Classes without
+    training views get weights 0 and intercept UNSEEN."""
+    if solver not in (None, "saga", "sgd"):
+        raise ValueError(f"solver must be 'saga', 'sgd' or None, got {solver!r}")
     coef, intercept = np.zeros((n_classes, N_BINS), np.float32), np.full(n_classes, UNSEEN)
     seen = np.unique(y)
     if len(seen) < 2:      # nothing to tell apart: the seen class, or none, ranks first
         intercept[seen] = 0.0
         return coef, intercept
-    if len(y) < SGD_FROM:
+    if solver == "saga" or solver is None and len(y) < SGD_FROM:
         coef[seen], intercept[seen] = _saga(desc, y, c, seed)
         return coef, intercept
     live = np.flatnonzero(desc.any(axis=0))
@@ -274,9 +278,9 @@ def _sgd(x, target, k, c, seed, first_rate, epochs=FIT_EPOCHS, batch=FIT_BATCH):
     against ``target`` plus |w|^2 / (2 c n) by minibatch SGD: every row of x once an epoch in
     an order from the ``histogram_fit`` stream of ``seed``, ``batch`` rows a step, Nesterov
     momentum FIT_MOMENTUM, the rate falling linearly from ``first_rate`` to 0 over ``epochs``
-    epochs (a budget, not convergence). None when it
-    diverges: an epoch's mean batch loss not finite or above DIVERGED times its start, log k
-    (the loss of zero weights; the first steps may overshoot for a while)."""
+    epochs (a budget, not convergence). None when it diverges: an epoch's mean batch loss not
+    finite or above DIVERGED times its start, log k (the loss of zero weights; the first
+    steps may overshoot for a while)."""
     from threadpoolctl import threadpool_limits
     n = len(target)
     w, b = np.zeros((x.shape[1], k), np.float32), np.zeros(k, np.float32)
@@ -286,11 +290,9 @@ def _sgd(x, target, k, c, seed, first_rate, epochs=FIT_EPOCHS, batch=FIT_BATCH):
     rng = streams.generator(seed, "histogram_fit")
     step = 0
     with threadpool_limits(1, user_api="blas"):   # one core; a second thread only waits
-        while step < steps:
+        for _ in range(epochs):
             order, losses = rng.permutation(n), []
             for start in range(0, n, batch):
-                if step == steps:
-                    break
                 rows = order[start:start + batch]
                 xb, right = x[rows], (np.arange(len(rows)), target[rows])
                 z = xb @ w + b

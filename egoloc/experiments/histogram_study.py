@@ -236,8 +236,8 @@ def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
     for epochs, batch in sgd:
         t0 = time.process_time()
         clf = histogram.HistogramClassifier(n_classes, "logistic", c)._set_linear(
-            *histogram._logistic(desc[:n_fit], y[:n_fit], n_classes, c, config.seed, epochs,
-                                 batch))
+            *histogram._logistic(desc[:n_fit], y[:n_fit], n_classes, c, config.seed, "sgd",
+                                 epochs, batch))
         add("sgd", f"{epochs} epochs of {batch}", clf._scores(desc[n_fit:]), t0)
     os.makedirs(out, exist_ok=True)
     stem = os.path.join(out, key(workspace))
