@@ -25,7 +25,8 @@ from egoloc.fileio import ArtifactError, read_npz, write_npz
 from egoloc.scene_graph import N_LABELS, EgoMap
 
 FORMAT_VERSION = 4   # 2: a checksummed egoloc.fileio artifact; 3: method, C, logistic weights;
-#                      4: from SGD_FROM views the logistic weights are fit by minibatch SGD
+#                      4: the same arrays, bumped so that models fit by SAGA from SGD_FROM
+#                      views on are refit (by minibatch SGD), not reused
 KIND = "classifier/histogram"
 N_BINS = N_LABELS ** 3
 NO_VIEWS = -1.0  # score of a class without training views: at or below any cosine
@@ -220,29 +221,31 @@ def _best_per_class(desc, basis, near, far, res_near, res_all, class_ptr, ptr, b
 
 def _logistic(desc, y, n_classes, c, seed=0, solver=None, epochs=FIT_EPOCHS,
               batch=FIT_BATCH):
-    """(coef (K, 1000), intercept (K,)) of scikit-learn's multinomial logistic regression
-    objective (C times the summed cross-entropy plus half the squared weights) on the
-    Hellinger features of training descriptors desc, fit by ``solver``: "saga",
+    """(coef (K, 1000), intercept (K,), rate) of scikit-learn's multinomial logistic
+    regression objective (C times the summed cross-entropy plus half the squared weights) on
+    the Hellinger features of training descriptors desc, fit by ``solver``: "saga",
     scikit-learn's SAGA (SAGA_EPOCHS epochs, seeded; each distinct (descriptor, class) once
-    with its count as weight, the same objective), or "sgd", ``_sgd_fit`` (``epochs`` of
-    ``batch`` views); both are budgets, not convergence. None (the default): SAGA below
-    SGD_FROM training views, SGD from there (docs/design/classifiers.md). Classes without
-    training views get weights 0 and intercept UNSEEN."""
+    with its count as weight, the same objective; with two classes scikit-learn's binary
+    model), or "sgd", ``_sgd_fit`` (``epochs`` of ``batch`` views; ``rate``: the first rate
+    of the fit it kept, None for SAGA); both are budgets, not convergence. None (the
+    default): SAGA below SGD_FROM training views, SGD from there
+    (docs/design/classifiers.md). Classes without training views get weights 0 and
+    intercept UNSEEN."""
     if solver not in (None, "saga", "sgd"):
         raise ValueError(f"solver must be 'saga', 'sgd' or None, got {solver!r}")
     coef, intercept = np.zeros((n_classes, N_BINS), np.float32), np.full(n_classes, UNSEEN)
     seen = np.unique(y)
     if len(seen) < 2:      # nothing to tell apart: the seen class, or none, ranks first
         intercept[seen] = 0.0
-        return coef, intercept
+        return coef, intercept, None
     if solver == "saga" or solver is None and len(y) < SGD_FROM:
         coef[seen], intercept[seen] = _saga(desc, y, c, seed)
-        return coef, intercept
+        return coef, intercept, None
     live = np.flatnonzero(desc.any(axis=0))
     x = np.ascontiguousarray(hellinger(desc[:, live]))   # the dropped bins are 0 in every row
-    w, b = _sgd_fit(x, np.searchsorted(seen, y), len(seen), c, seed, epochs, batch)
+    w, b, rate = _sgd_fit(x, np.searchsorted(seen, y), len(seen), c, seed, epochs, batch)
     coef[np.ix_(seen, live)], intercept[seen] = w.T, b
-    return coef, intercept
+    return coef, intercept, rate
 
 
 def _saga(desc, y, c, seed):
@@ -264,12 +267,16 @@ def _saga(desc, y, c, seed):
 
 
 def _sgd_fit(x, target, k, c, seed, epochs=FIT_EPOCHS, batch=FIT_BATCH):
-    """``_sgd`` from the rate FIT_LR; a fit that diverges starts again at a tenth of the
-    rate (at most five times)."""
+    """(w, b, rate): ``_sgd`` from the rate FIT_LR; a fit that diverges starts again at a
+    tenth of the rate (at most five times), with a warning; ``rate``: the one it kept."""
+    import warnings
     for rate in FIT_LR / 10.0 ** np.arange(6):
         fit = _sgd(x, target, k, c, seed, rate, epochs, batch)
         if fit is not None:
-            return fit
+            if rate < FIT_LR:
+                warnings.warn(f"the histogram's logistic fit diverged from rate {FIT_LR:g}; "
+                              f"kept the fit from rate {rate:g}", RuntimeWarning)
+            return (*fit, rate)
     raise ValueError(f"the logistic fit diverged from every rate down to {rate:g}")
 
 
@@ -301,8 +308,8 @@ def _sgd(x, target, k, c, seed, first_rate, epochs=FIT_EPOCHS, batch=FIT_BATCH):
                 total = p.sum(axis=1)
                 losses.append(np.mean(np.log(total) - z[right]))
                 p /= total[:, None]
-                p[right] -= 1.0                # the batch's d(cross-entropy)/dz, summed
-                p /= np.float32(len(rows))
+                p[right] -= 1.0                # each row's d(cross-entropy)/dz
+                p /= np.float32(len(rows))     # the batch mean's
                 w_grad, b_grad = xb.T @ p + decay * w, p.sum(axis=0)
                 rate = np.float32(first_rate * (1.0 - step / steps))
                 for value, velocity, grad in ((w, w_velocity, w_grad), (b, b_velocity, b_grad)):
@@ -345,8 +352,10 @@ class HistogramClassifier:
         if len(y) and (y.min() < 0 or y.max() >= self.n_classes):
             raise ValueError(f"labels must be in 0..{self.n_classes - 1}")
         desc = _descriptors(maps)
-        return self._set(desc, y) if self.method == "nearest" else self._set_linear(
-            *_logistic(desc, y, self.n_classes, self.C, seed))
+        if self.method == "nearest":
+            return self._set(desc, y)
+        coef, intercept, self.fit_rate_ = _logistic(desc, y, self.n_classes, self.C, seed)
+        return self._set_linear(coef, intercept)
 
     def _set_linear(self, coef, intercept):
         """Keep the logistic model: coef_ (K, 1000) float32 and intercept_ (K,) float64."""

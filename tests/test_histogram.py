@@ -211,23 +211,91 @@ def test_logistic_with_two_classes_and_with_one(synthetic_places):
     assert one.argmax() == 1 and one[0] == one[2] == UNSEEN
 
 
-def test_sgd_fit_ranks_like_scikit_learns_optimum_and_starts_again_where_it_diverges(
-        synthetic_places):
-    """egoloc's SGD (the fit from SGD_FROM views) on a small set: at FIT_LR it diverges here
-    (an epoch's mean loss passes 1.1 log k), so ``_sgd_fit`` gives the fit at a tenth of the
-    rate with the same shuffles; given enough epochs, that ranks held-out views like
-    scikit-learn's converged optimum of the same objective."""
-    from sklearn.linear_model import LogisticRegression
-    from egoloc.histogram import FIT_LR, _descriptors, _sgd, _sgd_fit
-    maps, y = synthetic_places
+def _hellinger_live(maps):
+    from egoloc.histogram import _descriptors
     desc = _descriptors(maps)
     live = np.flatnonzero(desc.any(axis=0))
-    x = np.ascontiguousarray(hellinger(desc[:, live]))
-    assert _sgd(x[:200], y[:200], 6, 10.0, 0, FIT_LR, epochs=300) is None
-    w, b = _sgd_fit(x[:200], y[:200], 6, 10.0, 0, epochs=300)
-    slower = _sgd(x[:200], y[:200], 6, 10.0, 0, FIT_LR / 10, epochs=300)
+    return desc, live, np.ascontiguousarray(hellinger(desc[:, live]))
+
+
+def test_sgd_fit_reaches_scikit_learns_optimum_and_starts_again_where_it_diverges(
+        synthetic_places):
+    """egoloc's SGD (the fit from SGD_FROM views), given enough epochs on a small set, reaches
+    scikit-learn's converged optimum of the same objective (mean cross-entropy plus
+    |W|^2 / (2 C n), computed here in float64): the same objective value and weights. Its
+    first rate FIT_LR diverges here (an epoch's mean loss passes 1.1 log k): ``_sgd_fit``
+    warns and keeps the fit from a tenth of the rate, the same shuffles."""
+    from sklearn.linear_model import LogisticRegression
+    from egoloc.histogram import FIT_LR, _sgd, _sgd_fit
+    maps, y = synthetic_places
+    _, _, x = _hellinger_live(maps[:200])
+    y, c, n = y[:200], 1.0, 200
+
+    def objective(w, b):
+        z = x.astype(np.float64) @ w + b
+        z -= z.max(axis=1, keepdims=True)
+        return (np.mean(np.log(np.exp(z).sum(axis=1)) - z[np.arange(n), y])
+                + np.sum(np.asarray(w, np.float64) ** 2) / (2 * c * n))
+
+    assert _sgd(x, y, 6, c, 0, FIT_LR, epochs=300) is None
+    with pytest.warns(RuntimeWarning, match="diverged from rate 100"):
+        w, b, rate = _sgd_fit(x, y, 6, c, 0, epochs=300)
+    assert rate == FIT_LR / 10
+    slower = _sgd(x, y, 6, c, 0, FIT_LR / 10, epochs=300)
     np.testing.assert_array_equal(w, slower[0])
-    np.testing.assert_array_equal(b, slower[1])
-    ref = LogisticRegression(C=10.0, max_iter=1000, tol=1e-8).fit(x[:200], y[:200])
-    best = ref.decision_function(x[200:]).argmax(axis=1)
-    assert np.mean((x[200:] @ w + b).argmax(axis=1) == best) >= 0.95
+    ref = LogisticRegression(C=c, max_iter=5000, tol=1e-10).fit(x, y)
+    assert abs(objective(w, b) - objective(ref.coef_.T, ref.intercept_)) < 1e-5
+    np.testing.assert_allclose(w, ref.coef_.T, atol=2e-3)    # |W| up to about 1.2
+    unregularised = _sgd(x, y, 6, 1e12, 0, FIT_LR / 10, epochs=300)
+    assert objective(*unregularised) > 2 * objective(ref.coef_.T, ref.intercept_)
+
+
+def test_logistic_by_sgd_places_the_seen_classes_and_live_bins(synthetic_places,
+                                                               monkeypatch):
+    """From SGD_FROM views on (lowered here) the fit is SGD: its weights land at the seen
+    classes' rows and the used bins' columns, unseen classes get weights 0 and intercept
+    UNSEEN, bins no view uses stay 0; an empty view (no walk) is a row like any other.
+    Below SGD_FROM the fit is SAGA (no rate)."""
+    import egoloc.histogram as histogram
+    from egoloc.histogram import N_BINS, _logistic, _sgd_fit
+    maps, y = synthetic_places
+    desc, _, _ = _hellinger_live(maps[:200])
+    desc = np.concatenate([desc, np.zeros((1, N_BINS), np.float32)])   # an empty view
+    labels = np.array([0, 2, 3, 5, 7, 8])[np.concatenate([y[:200], [1]])]  # 1, 4, 6 unseen
+    monkeypatch.setattr(histogram, "SGD_FROM", 150)
+    coef, intercept, rate = _logistic(desc, labels, 9, 10.0, seed=3)
+    live = np.flatnonzero(desc.any(axis=0))
+    seen = np.array([0, 2, 3, 5, 7, 8])
+    w, b, kept = _sgd_fit(np.ascontiguousarray(hellinger(desc[:, live])),
+                          np.searchsorted(seen, labels), 6, 10.0, 3)
+    assert rate == kept
+    np.testing.assert_array_equal(coef[np.ix_(seen, live)], w.T)
+    np.testing.assert_array_equal(intercept[seen], b)
+    assert (coef[[1, 4, 6]] == 0).all() and (intercept[[1, 4, 6]] == UNSEEN).all()
+    assert (np.delete(coef, live, axis=1) == 0).all() and len(live) < N_BINS
+    clf = HistogramClassifier(9).fit(maps[:200], labels[:200])
+    assert clf.fit_rate_ is not None
+    monkeypatch.setattr(histogram, "SGD_FROM", 201)
+    assert HistogramClassifier(9).fit(maps[:200], labels[:200]).fit_rate_ is None
+
+
+def test_fit_budget_scores_every_solver_as_the_classifier_does(synthetic_places, tmp_path,
+                                                               monkeypatch):
+    """The fit-budget study's rows on a small split: egoloc's SAGA row is what
+    HistogramClassifier (SAGA below SGD_FROM) scores on the validation views, and the SGD
+    row says the rate it kept (rate 100 diverges on a set this small)."""
+    import json
+    from egoloc.experiments import histogram_study
+    from egoloc.experiments.common import topk_accuracy
+    maps, y = synthetic_places
+    monkeypatch.setattr(histogram_study, "_split", lambda *a: (maps, y, 6, 200))
+    rows = histogram_study.fit_budget("ws806", str(tmp_path), 10.0, lbfgs_iters=(50,),
+                                      saga_epochs=(), sgd=((300, 512),), progress=False)
+    assert [r["solver"] for r in rows] == ["lbfgs", "saga", "sgd"]
+    assert rows[0]["rate"] is None and rows[1]["rate"] is None and rows[2]["rate"] == 10.0
+    clf = HistogramClassifier(6, "logistic", C=10.0).fit(maps[:200], y[:200])
+    assert rows[1]["val_top1"] == topk_accuracy(clf.scores_batch(maps[200:]), y[200:])[1]
+    assert all(r["val_top1"] > 0.8 for r in rows)
+    saved = json.loads((tmp_path / "ws806-fit-budget.json").read_text())
+    assert saved["n_fit"] == 200 and saved["n_val"] == 100 and len(saved["rows"]) == 3
+    assert "| sgd | 300 epochs of 512 | 10 |" in (tmp_path / "ws806-fit-budget.md").read_text()

@@ -205,14 +205,21 @@ def _split(workspace, config, data_root, progress, runner):
     return ds.train.maps, np.asarray(ds.train.y), ds.places.n_classes, n_fit
 
 
+def _rate(rate):
+    """A kept SGD rate as written in a fit-budget table ('' for the other solvers)."""
+    return "" if rate is None else f"{rate:g}"
+
+
 def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
                saga_epochs=(10, 20), sgd=((10, 256), (20, 512)), data_root="data",
                progress=True, runner=None):
     """Validation top-1 and fit CPU seconds of the Hellinger logistic regression at C = c
-    against its solver and fit budget: scikit-learn's L-BFGS (iterations) and SAGA (epochs),
-    and egoloc's minibatch SGD (``histogram._logistic``) at (epochs, batch) pairs ``sgd``;
-    for choosing the default solver. Writes KEY-fit-budget.md and .json to ``out``; returns
-    the rows."""
+    against its solver and fit budget: scikit-learn's L-BFGS (iterations) and SAGA (epochs)
+    on every view, egoloc's SAGA fit (``histogram._logistic``, distinct views weighted) at
+    histogram.SAGA_EPOCHS and egoloc's minibatch SGD at (epochs, batch) pairs ``sgd`` (with
+    the rate it kept), for choosing the default solver. Every row is scored as
+    HistogramClassifier scores: an empty view ties every class. Writes KEY-fit-budget.md and
+    .json to ``out``; returns the rows."""
     from sklearn.linear_model import LogisticRegression
     from egoloc import histogram
     from egoloc.workspace.frames import key
@@ -221,24 +228,33 @@ def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
     x = scipy.sparse.csr_matrix(features(desc, "hellinger"))
     rows = []
 
-    def add(solver, budget, scores, t0):
-        acc = topk_accuracy(scores, y[n_fit:])
-        rows.append({"solver": solver, "budget": budget, "val_top1": acc[1],
-                     "val_top5": acc[5], "seconds": time.process_time() - t0})
+    empty = ~desc[n_fit:].any(axis=1)
 
-    for solver, budgets in (("lbfgs", lbfgs_iters), ("saga", saga_epochs)):
+    def add(solver, budget, scores, t0, rate=None):
+        seconds = time.process_time() - t0
+        scores[empty] = 0.0
+        acc = topk_accuracy(scores, y[n_fit:])
+        rows.append({"solver": solver, "budget": budget, "rate": rate, "val_top1": acc[1],
+                     "val_top5": acc[5], "seconds": seconds})
+
+    def egoloc_fit(solver, budget, *args):
+        t0 = time.process_time()
+        coef, intercept, rate = histogram._logistic(desc[:n_fit], y[:n_fit], n_classes, c,
+                                                    config.seed, solver, *args)
+        clf = histogram.HistogramClassifier(n_classes, "logistic", c)._set_linear(coef,
+                                                                                 intercept)
+        add(solver, budget, clf._scores(desc[n_fit:]), t0, rate)
+
+    for solver, budgets in (("lbfgs", lbfgs_iters), ("saga, every view", saga_epochs)):
         for n in budgets:
             t0 = time.process_time()
-            model = LogisticRegression(C=c, solver=solver, max_iter=n,
+            model = LogisticRegression(C=c, solver=solver.split(",")[0], max_iter=n,
                                        random_state=config.seed)
             add(solver, n, _linear_scores(model, x[:n_fit], y[:n_fit], x[n_fit:], n_classes),
                 t0)
+    egoloc_fit("saga", f"{histogram.SAGA_EPOCHS} epochs, distinct views weighted")
     for epochs, batch in sgd:
-        t0 = time.process_time()
-        clf = histogram.HistogramClassifier(n_classes, "logistic", c)._set_linear(
-            *histogram._logistic(desc[:n_fit], y[:n_fit], n_classes, c, config.seed, "sgd",
-                                 epochs, batch))
-        add("sgd", f"{epochs} epochs of {batch}", clf._scores(desc[n_fit:]), t0)
+        egoloc_fit("sgd", f"{epochs} epochs of {batch}", epochs, batch)
     os.makedirs(out, exist_ok=True)
     stem = os.path.join(out, key(workspace))
     write_json(f"{stem}-fit-budget.json", {"workspace": key(workspace), "C": c,
@@ -247,9 +263,11 @@ def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
     write_text(f"{stem}-fit-budget.md", "\n".join(
         [f"# {key(workspace)}: Hellinger logistic regression (C = {c:g}) by solver and budget",
          "", f"{n_fit} fitting views, {len(y) - n_fit} validation views; fit CPU seconds.", "",
-         "| solver | budget | top-1 | top-5 | fit CPU s |", "|---|---|---|---|---|"]
-        + [f"| {r['solver']} | {r['budget']} | {100 * r['val_top1']:.2f} | "
-           f"{100 * r['val_top5']:.2f} | {r['seconds']:.0f} |" for r in rows]) + "\n")
+         "| solver | budget | rate kept | top-1 | top-5 | fit CPU s |",
+         "|---|---|---|---|---|---|"]
+        + [f"| {r['solver']} | {r['budget']} | {_rate(r['rate'])} | "
+           f"{100 * r['val_top1']:.2f} | {100 * r['val_top5']:.2f} | {r['seconds']:.1f} |"
+           for r in rows]) + "\n")
     return rows
 
 
