@@ -299,3 +299,16 @@ def test_fit_budget_scores_every_solver_as_the_classifier_does(synthetic_places,
     saved = json.loads((tmp_path / "ws806-fit-budget.json").read_text())
     assert saved["n_fit"] == 200 and saved["n_val"] == 100 and len(saved["rows"]) == 3
     assert "| sgd | 300 epochs of 512 | 10 |" in (tmp_path / "ws806-fit-budget.md").read_text()
+
+
+def test_sgd_is_seeded_over_minibatches_with_a_partial_last_one(synthetic_places):
+    """Several minibatches an epoch, the last one short (300 = 4 x 64 + 44): the same seed
+    gives the same weights, another seed other ones (its own shuffles), and the fit still
+    learns the classes."""
+    from egoloc.histogram import _sgd
+    maps, y = synthetic_places
+    _, _, x = _hellinger_live(maps)
+    first = _sgd(x, y, 6, 10.0, 0, 1.0, epochs=5, batch=64)
+    np.testing.assert_array_equal(first[0], _sgd(x, y, 6, 10.0, 0, 1.0, epochs=5, batch=64)[0])
+    assert not np.array_equal(first[0], _sgd(x, y, 6, 10.0, 1, 1.0, epochs=5, batch=64)[0])
+    assert np.mean((x @ first[0] + first[1]).argmax(axis=1) == y) > 0.8
