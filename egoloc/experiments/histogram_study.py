@@ -245,12 +245,13 @@ def fit_budget(workspace, out, c, config=StudyConfig(), lbfgs_iters=(30, 100),
                                                                                  intercept)
         add(solver, budget, clf._scores(desc[n_fit:]), t0, rate)
 
-    for solver, budgets in (("lbfgs", lbfgs_iters), ("saga, every view", saga_epochs)):
+    for label, solver, budgets in (("lbfgs", "lbfgs", lbfgs_iters),
+                                   ("saga, every view", "saga", saga_epochs)):
         for n in budgets:
             t0 = time.process_time()
-            model = LogisticRegression(C=c, solver=solver.split(",")[0], max_iter=n,
+            model = LogisticRegression(C=c, solver=solver, max_iter=n,
                                        random_state=config.seed)
-            add(solver, n, _linear_scores(model, x[:n_fit], y[:n_fit], x[n_fit:], n_classes),
+            add(label, n, _linear_scores(model, x[:n_fit], y[:n_fit], x[n_fit:], n_classes),
                 t0)
     egoloc_fit("saga", f"{histogram.SAGA_EPOCHS} epochs, distinct views weighted")
     for epochs, batch in sgd:
