@@ -173,6 +173,8 @@ class Runner:
         SIGKILL for a worker still alive after KILL_WAIT_S)."""
         pool, self._pool = self._pool, None
         if pool is not None:
+            # taken now: shutdown() forgets the pool's manager thread
+            manager = getattr(pool, "_executor_manager_thread", None)
             if kill:
                 processes = list(getattr(pool, "_processes", {}).values())
                 for process in processes:
@@ -182,14 +184,13 @@ class Runner:
                     if process.is_alive():
                         process.kill()
             pool.shutdown(wait=not kill, cancel_futures=True)
-            if kill:   # let the pool's manager thread finish (it closes its wakeup pipe):
-                # at exit the interpreter's hook writes to that pipe without the pool's
-                # lock, and a close racing with it printed a traceback after Ctrl-C
-                manager = getattr(pool, "_executor_manager_thread", None)
-                if manager is not None:
-                    manager.join(KILL_WAIT_S)
-                    from concurrent.futures import process as pool_module
-                    pool_module._threads_wakeups.pop(manager, None)   # nothing left to wake
+            if kill and manager is not None:
+                # let the manager thread finish (it closes its wakeup pipe) and drop it from
+                # the exit hook's list: that hook writes to the pipe without the pool's lock,
+                # and a close racing with it printed a traceback after Ctrl-C
+                manager.join(KILL_WAIT_S)
+                from concurrent.futures import process as pool_module
+                pool_module._threads_wakeups.pop(manager, None)
 
     def __repr__(self):
         return (f"Runner(dask {self.scheduler})" if self.scheduler else
