@@ -176,7 +176,7 @@ class Runner:
             # taken now: shutdown() forgets the pool's manager thread
             manager = getattr(pool, "_executor_manager_thread", None)
             if kill:
-                processes = list(getattr(pool, "_processes", {}).values())
+                processes = list((getattr(pool, "_processes", None) or {}).values())
                 for process in processes:
                     process.terminate()
                 for process in processes:
@@ -188,9 +188,11 @@ class Runner:
                 # let the manager thread finish (it closes its wakeup pipe) and drop it from
                 # the exit hook's list: that hook writes to the pipe without the pool's lock,
                 # and a close racing with it printed a traceback after Ctrl-C
-                manager.join(KILL_WAIT_S)
                 from concurrent.futures import process as pool_module
-                pool_module._threads_wakeups.pop(manager, None)
+                try:
+                    manager.join(KILL_WAIT_S)
+                finally:
+                    pool_module._threads_wakeups.pop(manager, None)
 
     def __repr__(self):
         return (f"Runner(dask {self.scheduler})" if self.scheduler else
@@ -257,7 +259,7 @@ class Runner:
                 arrived(futures[f], out[futures[f]])
         except BrokenProcessPool:
             lost = sorted(i for f, i in futures.items() if not f.done() or f.exception())
-            self._pool = None                   # a broken pool takes no more jobs
+            self.close(kill=True)               # a broken pool takes no more jobs
             raise JobError(_died("a worker process", lost, jobs, name)) from None
         except BaseException:                   # Ctrl-C, or a job's own error
             self.close(kill=True)

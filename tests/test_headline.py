@@ -17,33 +17,35 @@ def test_trained_planner_beats_random_actions(presets):
     random actions turn a quarter of the time; after 1,000 learning episodes the planner should
     turn more often and localise better on 300 paired test episodes.
 
-    Pooled over the first four planner-and-filter seeds, as one seed alone is too close to
-    call. Seeds 0 / 1 / 2 / 3 (the filter and planner streams of egoloc.streams since
-    simulator 6) turn 0.40 / 0.29 / 0.51 / 0.30 of the time, active 39.0 / 31.0 / 39.0 / 34.7 %
-    against passive 29.7 / 29.3 / 29.0 / 29.3 %: every seed turns more than random actions do
-    and localises better, by +1.7 to +10.0 points: the claim is tested pooled, since seed 1
-    alone (+1.7 points on 300 pairs) would not show it."""
+    Pooled over the first four seeds, each with its own filter, planner, learning and test
+    episodes, as one seed alone is too close to call: seeds 0 / 1 / 2 / 3 turn 0.38 / 0.45 /
+    0.46 / 0.40 of the time, active 39.3 / 38.0 / 40.3 / 38.7 % against passive 32.0 / 33.3 /
+    30.0 / 32.3 %, paired McNemar p 0.026 / 0.18 / 0.006 / 0.053; pooled 39.1 against 31.9 %,
+    p = 1.6e-5. The 0.4 turn bar is the one the single-seed test had (seed 0 of that setting
+    turned 0.401); it now holds for the mean, and every seed must turn more than random.
+    Before simulator 6 the filter drew the same stream as this test's pose sampler (both
+    ``default_rng(0)``), and the single seed turned 0.36 of the time."""
     ws = presets["ws806"]
     places = GridPlaces(ws)
     poses = ws.sample_free_poses(3000, np.random.default_rng(0))
     clf = HistogramClassifier(places.n_classes).fit([parse(v) for v in ws.render_many(poses)],
                                                     places.classify(poses))
     actions = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (90.0, 0.0))
-    test = ws.sample_free_poses(300, np.random.default_rng(2))
     turns, won = [], {"active": [], "passive": []}
-    for seed in range(4):
+    for seed in range(4):                 # each seed its own learning and test episodes
         robot = Robot(ws, places, clf, RRPF(ws, places, 1000, seed=seed),
                       NNQPlanner(len(actions), places.n_classes, seed=seed), None, actions)
-        rng = np.random.default_rng(1)
+        rng = np.random.default_rng([1, seed])
         for i, p in enumerate(ws.sample_free_poses(1000, rng)):
             robot.episode(p, "active", rng, episode_index=i, learn=True)
+        test = ws.sample_free_poses(300, np.random.default_rng([2, seed]))
         for mode in won:
-            runs = [robot.episode(p, mode, np.random.default_rng([3, i]))
+            runs = [robot.episode(p, mode, np.random.default_rng([3, seed, i]))
                     for i, p in enumerate(test)]
             won[mode] += [r.success for r in runs]
             if mode == "active":
                 turns.append(np.mean([c.action == 3 for r in runs for c in r.cycles[:-1]]))
-    assert min(turns) > 0.25 and np.mean(turns) > 0.3, turns   # random: 0.25 of the time
+    assert min(turns) > 0.25 and np.mean(turns) > 0.4, turns   # random: 0.25 of the time
     a, b = np.array(won["active"]), np.array(won["passive"])
     assert a.mean() >= b.mean() + 0.05, (a.mean(), b.mean())
     n10, n01 = int(np.sum(a & ~b)), int(np.sum(~a & b))

@@ -93,20 +93,23 @@ def test_a_worker_stopped_in_a_job_leaves_no_temporary_file(tmp_path):
 def _fail_fast_or_wait(x):
     if x == 0:
         raise RuntimeError("a job's own error")
-    time.sleep(600)
+    time.sleep(600 if x == 1 else 0)
 
 
 def test_a_stopped_pool_leaves_nothing_for_the_exit_hook_to_wake():
-    """After a job's error (or a Ctrl-C) the workers are killed and the pool's manager thread
-    is joined and dropped from concurrent.futures' exit hook: that hook writes to the thread's
-    wakeup pipe without a lock, and racing the thread's own close it printed a traceback."""
+    """After a job's error, a dead worker (or a Ctrl-C) the workers are killed and the pool's
+    manager thread is joined and dropped from concurrent.futures' exit hook: that hook writes
+    to the thread's wakeup pipe without a lock, and racing the thread's own close it printed a
+    traceback."""
     from concurrent.futures import process as pool_module
-    before = set(pool_module._threads_wakeups)     # other tests' pools, closed or not
-    runner = Runner(2)
-    with pytest.raises(RuntimeError, match="own error"):
-        runner.map(_fail_fast_or_wait, [(1,), (0,)], progress=False)
-    assert runner._pool is None
-    assert set(pool_module._threads_wakeups) - before == set()
+    for fail, error in ((_fail_fast_or_wait, RuntimeError), (_die, JobError)):
+        runner = Runner(2)
+        assert runner.map(_square, [(1,), (2,)], progress=False) == [1, 4]
+        manager = runner._pool._executor_manager_thread   # held, so the hook's weak entry
+        with pytest.raises(error):                        # stays while the thread lives
+            runner.map(fail, [(2,), (0,), (1,)], progress=False)
+        assert runner._pool is None
+        assert not manager.is_alive() and manager not in pool_module._threads_wakeups
 
 
 def _report_pid_and_wait(path):
