@@ -9,11 +9,14 @@ from egoloc.cli import main
     (["render", "ws801", "--pose", "5", "3", "90", "--noise", "-1"], "level in 0..4"),
     (["train", "ws801", "--epochs", "0"], "must be an integer in 1..1,000"),
     (["longterm", "nowhere"], "unknown workspace"),
+    (["kidnap", "nowhere"], "unknown workspace"),
 ])
-def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
+def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)               # default output folders land here, if anywhere
     assert main(argv + (["--runs", str(tmp_path)] if argv[0] == "train" else [])) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []     # refused before any folder was made
 
 
 def test_negative_seed_is_refused_by_the_parser(capsys):

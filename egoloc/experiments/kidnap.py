@@ -154,7 +154,9 @@ def run(cfg=KidnapConfig(), out=None, runs_root="runs/train", progress=True, for
     from egoloc.episode import LONGTERM_ACTIONS
     from egoloc.rrpf import RRPF
     from egoloc.workspace.frames import key
+    from egoloc import workspace
     out = out or os.path.join("runs", "kidnap", key(cfg.workspace))
+    workspace.load(cfg.workspace)              # an unknown one fails before any folder is made
     claim_output(out, cfg, force)
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
                        seed=cfg.seed, runs_root=runs_root, unstick=True)

@@ -99,10 +99,11 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     """The walk; writes metrics.json, episodes.csv, viewpoints.csv (every viewpoint: episode,
     x, y, theta) and path.png into ``out`` (by default ``default_out(cfg)``), which must not
     hold a walk of other settings unless ``force``."""
-    from egoloc import viz
+    from egoloc import viz, workspace
     from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
 
     out = out or default_out(cfg)
+    workspace.load(cfg.workspace)              # an unknown one fails before any folder is made
     claim_output(out, cfg, force)
     train.ensure(cfg.workspace, cfg.classifier, cfg.seed, runs_root)   # a fresh clone trains
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
