@@ -56,6 +56,37 @@ def set_threads(numba_threads):
     set_num_threads(max(1, min(numba_threads, numba_config.NUMBA_NUM_THREADS)))
 
 
+# glibc's mallopt parameters (malloc.h) and the sizes the heap is given back under Dask
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+HEAP_MMAP_BYTES = 32 << 20    # glibc's largest mmap threshold: smaller blocks come from the heap
+HEAP_TRIM_BYTES = 64 << 20    # free heap top kept before it is returned to the system
+
+
+def heap_for_kernels():
+    """Undo what a Dask nanny's MALLOC_TRIM_THRESHOLD_ does to a worker's glibc malloc:
+    setting it also fixes the mmap threshold at 128 KiB, so every large temporary array of a
+    kernel (a view's run tables, about 2 MB) is mapped, faulted in page by page and unmapped
+    again at each call (measured in docs/design/speed-dask.md). Sets both thresholds back to
+    heap sizes, once per process; nothing happens where the variable is not set (local
+    workers) or where the C library has no mallopt. Returns whether it set them."""
+    global _heap_set
+    if _heap_set or "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        return False
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):
+        return False
+    _heap_set = bool(mallopt(M_MMAP_THRESHOLD, HEAP_MMAP_BYTES)
+                     and mallopt(M_TRIM_THRESHOLD, HEAP_TRIM_BYTES))
+    return _heap_set
+
+
+_heap_set = False
+
+
 class _Stopped(BaseException):
     """Raised in a local worker's job by the parent's SIGTERM, so that the job's atomic
     writes remove their temporary files before the worker exits."""
@@ -103,6 +134,7 @@ def _call(fn, args, numba_threads):
     import time
     from threadpoolctl import threadpool_limits
     set_threads(numba_threads)
+    heap_for_kernels()                     # under a Dask nanny
     _in_job = True
     try:
         with threadpool_limits(1):         # BLAS and OpenMP; Numba's own threads are kept

@@ -309,3 +309,39 @@ def test_the_speedup_formatter_divides_each_backends_wall_time_by_jobs_1s():
     assert [(n.strip(), float(w), float(r)) for n, w, r in rows] == [
         ("jobs 1", 200.0, 1.0), ("default", 110.0, 0.55), ("dask 2 workers", 150.0, 0.75)]
     assert "reproduce --quick` from nothing (2 cores)" in text and "byte-identical" in text
+
+
+_HEAP_PROBE = """
+import resource, sys
+import numpy as np
+from egoloc import jobs
+
+def faults():
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(100):
+        a = np.ones(1 << 18)                  # 2 MiB, freed at once
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+print(faults(), jobs.heap_for_kernels(), faults(), jobs.heap_for_kernels())
+"""
+
+
+def test_a_dask_nannys_malloc_setting_is_undone_for_the_kernels():
+    """Under MALLOC_TRIM_THRESHOLD_ (what a Dask nanny sets) each 2 MiB temporary is mapped
+    and faulted in anew, 512 page faults a time; heap_for_kernels (run once per process by
+    every job) keeps such blocks on the heap, so repeating them faults almost no page."""
+    import subprocess
+    import sys
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
+    out = subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True,
+                         text=True, check=True,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    before, set_now, after, set_again = out.stdout.split()
+    assert int(before) > 100 * 400 and set_now == "True" and set_again == "False"
+    assert int(after) < 1000, (before, after)
+    env.pop("MALLOC_TRIM_THRESHOLD_")          # a local worker: left alone
+    out = subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True,
+                         text=True, check=True,
+                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert out.stdout.split()[1] == "False"

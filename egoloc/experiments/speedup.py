@@ -3,7 +3,7 @@
 Each backend runs the same ``egoloc reproduce`` (``--quick``: the smoke version) as a child
 process in an empty working folder of its own, so it builds every dataset, classifier and
 planner: ``--jobs 1`` (one process; its Numba kernels still use every core), the default
-(one worker process per core) and a 2-worker Dask ``LocalCluster`` (a child process started
+(one worker process per core) and a 2-worker Dask ``LocalCluster`` (its profiler off; a child process started
 in that folder, so its workers share it, as on a cluster's shared filesystem; its start-up
 is not timed). Numba's cache is warmed first by an untimed quick run of one preset, so the
 times are run time, not compile time. Writes speedup.json and speedup.md (wall seconds, each
@@ -26,8 +26,12 @@ from egoloc.jobs import KILL_WAIT_S, SCHEDULER_ENV, JobError
 BACKENDS = ("jobs 1", "default", "dask 2 workers")
 COMPARED = ("metrics.json", "episodes.csv")
 WARM_UP = ("--quick", "--workspaces", "ws806", "--jobs", "1")
-CLUSTER = ("from distributed import LocalCluster\n"
+CLUSTER = ("import dask\n"
+           "from distributed import LocalCluster\n"
            "import sys\n"
+           # the workers' statistical profiler samples every thread's stack every 10 ms, which
+           # holds the GIL against the jobs (docs/design/speed-dask.md)
+           "dask.config.set({'distributed.worker.profile.enabled': False})\n"
            "c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, "
            "dashboard_address=None)\n"
            "print(c.scheduler_address, flush=True)\n"
