@@ -330,7 +330,8 @@ print(faults(), jobs.heap_for_kernels(), faults(), jobs.heap_for_kernels())
 def test_a_dask_nannys_malloc_setting_is_undone_for_the_kernels():
     """Under MALLOC_TRIM_THRESHOLD_ (what a Dask nanny sets) each 2 MiB temporary is mapped
     and faulted in anew, 512 page faults a time; heap_for_kernels (run once per process by
-    every job) keeps such blocks on the heap, so repeating them faults almost no page."""
+    every job) keeps such blocks on the heap, so repeating them faults only the heap's one
+    growth, about 512 pages."""
     import subprocess
     import sys
     env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")

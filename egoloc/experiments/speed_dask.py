@@ -92,7 +92,8 @@ def markdown(rows, n_views=2000, n_steps=10_000_000, idle_s=10.0):
     lines = ["| backend | job | heap_for_kernels | wall s | user CPU s | system CPU s |",
              "|---|---|---|---|---|---|"]
     for backend, job, undo, wall, user, system in rows:
-        lines.append(f"| {backend} | {what[job]} | {'yes' if undo else 'no'} | {wall:.2f} | "
+        heap = "n/a" if job == "sleep" else "yes" if undo else "no"   # sleep allocates nothing
+        lines.append(f"| {backend} | {what[job]} | {heap} | {wall:.2f} | "
                      f"{user:.2f} | {system:.2f} |")
     return "\n".join(lines)
 
