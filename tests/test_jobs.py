@@ -312,7 +312,7 @@ def test_the_speedup_formatter_divides_each_backends_wall_time_by_jobs_1s():
 
 
 _HEAP_PROBE = """
-import resource, sys
+import resource
 import numpy as np
 from egoloc import jobs
 
@@ -334,15 +334,13 @@ def test_a_dask_nannys_malloc_setting_is_undone_for_the_kernels():
     growth, about 512 pages."""
     import subprocess
     import sys
-    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
-    out = subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True,
-                         text=True, check=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    before, set_now, after, set_again = out.stdout.split()
+
+    def probe(**env):
+        return subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, text=True,
+                              capture_output=True, check=True, cwd=os.path.dirname(
+                                  os.path.dirname(os.path.abspath(__file__)))).stdout.split()
+    plain = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    before, set_now, after, set_again = probe(**plain, MALLOC_TRIM_THRESHOLD_="65536")
     assert int(before) > 100 * 400 and set_now == "True" and set_again == "False"
     assert int(after) < 1000, (before, after)
-    env.pop("MALLOC_TRIM_THRESHOLD_")          # a local worker: left alone
-    out = subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True,
-                         text=True, check=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    assert out.stdout.split()[1] == "False"
+    assert probe(**plain)[1] == "False"          # a local worker: left alone

@@ -15,43 +15,48 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 
-def render_and_perturb(n, undo_trim):
-    """(wall, user, system) seconds of rendering and perturbing ``n`` views of ws806."""
-    from egoloc import jobs, workspace
-    from egoloc.workspace import SegmentationNoise
-    jobs.set_threads(1)
-    if undo_trim:
-        jobs.heap_for_kernels()
-    ws, noise = workspace.load("ws806"), SegmentationNoise(1.0)
-    poses = ws.sample_free_poses(n, np.random.default_rng([0, 1030]))
-    noise(*ws.render_with_ids(*poses[0])[:1], np.random.default_rng([0, 1031]))   # compiled
-    rng, wall, t = np.random.default_rng([0, 1031]), time.perf_counter(), os.times()
-    for pose in poses:
-        view, ids = ws.render_with_ids(*pose)
-        noise(view, rng, ids)
-    t2 = os.times()
-    return time.perf_counter() - wall, t2.user - t.user, t2.system - t.system
-
-
-def python_loop(n, undo_trim):
-    """(wall, user, system) seconds of ``n`` steps of plain Python (a sum and a dict)."""
+def _timed(work, undo_trim):
+    """(wall, user, system) seconds of ``work()``, after ``jobs.heap_for_kernels`` when
+    ``undo_trim``."""
     from egoloc import jobs
     if undo_trim:
         jobs.heap_for_kernels()
-    wall, t, total, seen = time.perf_counter(), os.times(), 0, {}
-    for i in range(n):
-        total += i % 7
-        seen[i % 1000] = total
+    wall, t = time.perf_counter(), os.times()
+    work()
     t2 = os.times()
     return time.perf_counter() - wall, t2.user - t.user, t2.system - t.system
+
+
+def render_and_perturb(n, undo_trim):
+    """``_timed`` rendering and perturbing ``n`` views of ws806, one thread."""
+    from egoloc import jobs, workspace
+    from egoloc.workspace import SegmentationNoise
+    jobs.set_threads(1)
+    ws, noise = workspace.load("ws806"), SegmentationNoise(1.0)
+    poses = ws.sample_free_poses(n, np.random.default_rng([0, 1030]))
+    noise(*ws.render_with_ids(*poses[0])[:1], np.random.default_rng([0, 1031]))   # compiled
+    rng = np.random.default_rng([0, 1031])
+
+    def work():
+        for pose in poses:
+            view, ids = ws.render_with_ids(*pose)
+            noise(view, rng, ids)
+    return _timed(work, undo_trim)
+
+
+def python_loop(n, undo_trim):
+    """``_timed`` ``n`` steps of plain Python (a sum and a dict)."""
+    def work():
+        total, seen = 0, {}
+        for i in range(n):
+            total += i % 7
+            seen[i % 1000] = total
+    return _timed(work, undo_trim)
 
 
 def sleep(seconds, undo_trim):
-    """(wall, user, system) seconds of a job that sleeps ``seconds``."""
-    wall, t = time.perf_counter(), os.times()
-    time.sleep(seconds)
-    t2 = os.times()
-    return time.perf_counter() - wall, t2.user - t.user, t2.system - t.system
+    """``_timed`` sleeping ``seconds`` (what the worker process spends meanwhile)."""
+    return _timed(lambda: time.sleep(seconds), undo_trim)
 
 
 def measure(n_views=2000, n_steps=10_000_000, idle_s=10.0, repeats=3):

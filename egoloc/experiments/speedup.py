@@ -3,9 +3,9 @@
 Each backend runs the same ``egoloc reproduce`` (``--quick``: the smoke version) as a child
 process in an empty working folder of its own, so it builds every dataset, classifier and
 planner: ``--jobs 1`` (one process; its Numba kernels still use every core), the default
-(one worker process per core) and a 2-worker Dask ``LocalCluster`` (its profiler off; a child process started
-in that folder, so its workers share it, as on a cluster's shared filesystem; its start-up
-is not timed). Numba's cache is warmed first by an untimed quick run of one preset, so the
+(one worker process per core) and a 2-worker Dask ``LocalCluster`` (its profiler off; a
+child process started in that folder, so its workers share it, as on a cluster's shared
+filesystem; its start-up is not timed). Numba's cache is warmed first by an untimed quick run of one preset, so the
 times are run time, not compile time. Writes speedup.json and speedup.md (wall seconds, each
 backend's time over ``--jobs 1``'s, and whether ``metrics.json`` and ``episodes.csv`` are
 byte-identical across backends), and each backend's log and ``timing.json``.
