@@ -23,7 +23,7 @@ from egoloc.experiments.headroom import KNOWS as HEADROOM_KNOWS, HeadroomConfig
 from egoloc.experiments.policy_study import StudyConfig
 from egoloc.experiments.table1 import MODES, Table1Config
 from egoloc.experiments.table1_config import FILTERS
-from egoloc.jobs import JobError
+from egoloc.jobs import JobError, limit_threads
 from egoloc.experiments.train import TrainConfig
 from egoloc.fileio import check_output, check_output_dir
 from egoloc.jobs import MAX_JOBS
@@ -34,7 +34,8 @@ DATA, TRAINED, TABLE1 = "data", "runs/train", "runs/table1"   # default folders
 # never a loop count, an episode index is checked against the run it replays
 LIMITS = {"views": (1, 1_000_000), "episodes": (1, 1_000_000), "seed": (0, 2 ** 32 - 1),
           "epochs": (1, 1000), "jobs": (1, MAX_JOBS), "index": (0, 999_999), "rounds": (1, 20),
-          "rollouts": (1, 1000), "margin": (0, 999), "iterations": (1, 100_000)}
+          "rollouts": (1, 1000), "margin": (0, 999), "iterations": (1, 100_000),
+          "actions": (20, 100_000_000), "steps": (20, 10_000_000), "workers": (1, 64)}
 KIND = {"n_train": "views", "n_test": "views", "n_train_episodes": "episodes",
         "n_eval_episodes": "episodes", "n_val_episodes": "episodes", "seed": "seed",
         "n_kidnappings": "episodes", "n_episodes": "episodes", "n_rollouts": "rollouts",
@@ -103,6 +104,13 @@ COMMANDS = (
          "The paper's long-term run: 10,000 training episodes on one continuous walk, then "
          "1,000 evaluation episodes with the planner frozen and 1,000 with it still "
          "learning."),
+        ("parting", "where two runs of one walk part (printed, --out FILE)",
+         "egoloc longterm --trace", "two walk folders written with `egoloc longterm ... "
+                                    "--trace`",
+         "The first viewpoint at which the classifier's scores, their order, the filter's "
+         "state, the top-1, the action and the pose differ between the two traces, and by "
+         "how much the scores differ: the same command on two machines, or under two "
+         "settings."),
         ("walks", "one table of several long walks -> runs/longterm/walks.md",
          "egoloc longterm", "`egoloc longterm WS --walk N` into each folder given",
          "Per walk: training, frozen and still-learning evaluation top-1 with bootstrap "
@@ -172,6 +180,15 @@ COMMANDS = (
         ("bench", "per-cycle and component timings -> runs/bench/", "nothing",
          "it trains ws801's GCN into runs/train/ when missing, and also times Table 1's "
          "planners when runs/table1/ holds them", ""),
+        ("soak", "a million actions, the env under SubprocVecEnv, processes sharing cores "
+                 "-> runs/soak/WS/", "nothing",
+         "it uses the classifier in runs/train/ and trains one with egoloc train's "
+         "defaults when there is none; about an hour on 2 cores",
+         "One robot for 10^6 actions (random and planned, in and out of kidnappings) checked "
+         "for particles and poses through walls and NaN, its memory and its cycle time "
+         "against a fresh process timing the same cycles at the same moments; the Gymnasium "
+         "env under stable-baselines3's SubprocVecEnv; egoloc processes started at once on "
+         "every core. --part picks some; a rerun skips the parts done."),
         ("speedup", "wall time of reproduce on each job backend -> runs/speedup/", "nothing",
          "each backend runs egoloc reproduce in an empty folder of its own",
          "egoloc reproduce from nothing with --jobs 1, one worker per core and a Dask "
@@ -397,7 +414,7 @@ def cmd_longterm(args):
     return longterm.main(_config(LongtermConfig, args, "workspace", "classifier",
                                  "n_train_episodes", "n_eval_episodes", "unstick", "seed",
                                  "walk"),
-                         runs_root=args.runs, out=args.out, force=args.force)
+                         runs_root=args.runs, out=args.out, force=args.force, trace=args.trace)
 
 
 def cmd_study(args):
@@ -451,6 +468,19 @@ def cmd_docs(args):
 def cmd_bench(args):
     from egoloc.bench import bench
     return bench.main(args.out, args.baseline or None, args.rounds)
+
+
+def cmd_parting(args):
+    from egoloc.experiments import parting
+    return parting.main(args.a, args.b, args.out)
+
+
+def cmd_soak(args):
+    from egoloc.experiments import soak
+    cfg = _config(soak.SoakConfig, args, "workspace", "classifier", "filter", "n_actions",
+                  "env_steps", "env_workers", "probe_episodes", "seed")
+    return soak.main(cfg, tuple(args.part), runs_root=args.runs, out=args.out,
+                     force=args.force)
 
 
 def cmd_walks(args):
@@ -633,6 +663,8 @@ def build_parser():
     lt.add_argument("--no-unstick", action="store_true", help="no dead-end escape")
     _field(lt, "--seed", LongtermConfig, "seed")
     _field(lt, "--walk", LongtermConfig, "walk")
+    lt.add_argument("--trace", action="store_true",
+                    help="also write trace.csv and trace_scores.npy, for egoloc parting")
     _outputs(lt, "walk", "runs/longterm/WS[-no-unstick][-walkN]")
     _no_wait(lt)
     lt.set_defaults(func=cmd_longterm)
@@ -717,6 +749,29 @@ def build_parser():
     d.add_argument("--seed", type=_bounded("seed"), default=0)
     d.set_defaults(func=cmd_demo)
 
+    pt = _add_command(sub, "parting")
+    pt.add_argument("a", metavar="A", help="a walk's folder written with --trace")
+    pt.add_argument("b", metavar="B", help="another one, of the same command")
+    pt.add_argument("--out", help="also write the table to this file")
+    pt.set_defaults(func=cmd_parting)
+
+    from egoloc.experiments.soak import PARTS, SoakConfig
+    sk = _add_command(sub, "soak")
+    sk.add_argument("workspace", metavar="name", nargs="?", default=SoakConfig.workspace)
+    _field(sk, "--classifier", SoakConfig, "classifier", choices=CLASSIFIERS)
+    _field(sk, "--filter", SoakConfig, "filter", choices=("rrpf", "bayes"))
+    _field(sk, "--actions", SoakConfig, "n_actions", type=_bounded("actions"))
+    _field(sk, "--env-steps", SoakConfig, "env_steps", type=_bounded("steps"))
+    _field(sk, "--env-workers", SoakConfig, "env_workers", type=_bounded("workers"))
+    _field(sk, "--probe-episodes", SoakConfig, "probe_episodes", type=_bounded("episodes"))
+    _field(sk, "--seed", SoakConfig, "seed")
+    sk.add_argument("--part", nargs="+", choices=PARTS + ("probe",), default=list(PARTS),
+                    help="which parts (default all; probe: time the probe in this process "
+                         "and print it, as the cores part runs it)")
+    _outputs(sk, "soak", "runs/soak/WS")
+    _no_wait(sk)
+    sk.set_defaults(func=cmd_soak)
+
     wk = _add_command(sub, "walks")
     wk.add_argument("dirs", metavar="DIR", nargs="+",
                     help="a finished walk's folder (egoloc longterm ... --out DIR)")
@@ -791,6 +846,7 @@ def main(argv=None):
         print(e, file=sys.stderr)
         return 2
     try:
+        limit_threads()
         with locks.waiting(not getattr(args, "no_wait", False) and locks.env_waits()):
             print(args.func(args))
     except (KeyboardInterrupt, SystemError) as e:

@@ -15,6 +15,10 @@ workspace, classifier, runs_root, n_particles, n_cycles, obs_dtype, render_mode)
 ``render_mode="rgb_array"``: ``render()`` returns the picture of the current viewpoint, its
 perceived view and parsed graph beside the map with the particles (egoloc.viz).
 
+Building the env limits this process's torch, BLAS and OpenMP pools to ``EGOLOC_THREADS``
+threads (default 1; ``egoloc.jobs.limit_threads``), so that SubprocVecEnv workers on shared
+cores do not spin against each other.
+
 Vectorised, e.g. four copies in one process for stable-baselines3:
 
     from stable_baselines3.common.env_util import make_vec_env
@@ -54,6 +58,8 @@ class ActiveLocalizationEnv(gymnasium.Env):
         if np.dtype(obs_dtype) not in (np.float32, np.float64):
             raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
         self.render_mode, self.obs_dtype = render_mode, np.dtype(obs_dtype)
+        from egoloc.jobs import limit_threads
+        limit_threads()                  # a vectorised env's worker is an egoloc process too
         if robot is None:
             from egoloc.experiments.common import make_robot
             robot = make_robot(workspace, classifier, actions, n_particles, n_cycles, seed,

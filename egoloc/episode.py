@@ -99,6 +99,7 @@ class Robot:
         self.n_cycles = n_cycles
         self.unstick = unstick
         self.blocked = False          # the last drive hit an obstacle almost at once
+        self.trace = None             # called as trace(scores, state) at every viewpoint
 
     def episode(self, start_pose, mode, rng, episode_index=0, learn=False, record=False,
                 continue_walk=False, greedy=None):
@@ -171,6 +172,8 @@ class Robot:
         state = self.pf.class_scores()
         top1 = self.pf.top1()
         t4 = clock()
+        if self.trace is not None:
+            self.trace(scores, state)
         if times is not None:
             times.update(render=t1 - t0, noise=t2 - t1, A_preprocess=t3 - t2, B_filter=t4 - t3)
         return view, emap, state, top1

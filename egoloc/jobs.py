@@ -48,6 +48,30 @@ def cores():
         return os.cpu_count() or 1
 
 
+THREADS_ENV = "EGOLOC_THREADS"
+
+
+def limit_threads():
+    """What every egoloc process a user or a vectorised env starts does first: torch, BLAS
+    (OpenBLAS) and OpenMP get ``EGOLOC_THREADS`` threads each (default 1), not one per core.
+    egoloc's matrices are small, so extra threads only spin against those of the other
+    processes sharing the cores (docs/soak.md measures it); a fixed count also makes the
+    floating point independent of the machine's core count. Numba keeps its pool (only the
+    batch renderer is parallel; job workers set it with ``set_threads``). Returns the count."""
+    import torch
+    from threadpoolctl import threadpool_limits
+    raw = os.environ.get(THREADS_ENV, "1")
+    try:
+        n = int(raw)
+        if n < 1:
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"{THREADS_ENV} must be a whole number >= 1, got {raw!r}") from None
+    torch.set_num_threads(n)
+    threadpool_limits(n)                 # kept until changed: no context manager
+    return n
+
+
 def set_threads(numba_threads):
     """One torch thread, ``numba_threads`` Numba threads (at most its pool's size)."""
     import torch

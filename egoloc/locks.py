@@ -49,7 +49,7 @@ class FolderBusy(ValueError):
 _held = {}      # real path of a folder -> (fd of its lock file, the lock file's path)
 _depth = 0      # nesting of ``scope``
 _wait = None    # None: wait unless $EGOLOC_NO_WAIT
-_waited = set() # real paths of the held folders that another command held first
+_waited = {}    # real path of a held folder that another command held first -> wait start
 
 
 def env_waits():
@@ -171,12 +171,13 @@ def claim(folder, what="folder"):
                                      f"(--no-wait): run it again once that has finished"
                                      ) from None
                 if not announced:
+                    since = time.time()
                     from tqdm import tqdm
                     tqdm.write(f"egoloc: {what} {folder} is in use by {who}; waiting for it "
                                f"to finish (--no-wait: stop instead)", file=sys.stderr)
                     announced = True
                 fcntl.flock(fd, fcntl.LOCK_EX)
-                _waited.add(key)
+                _waited[key] = since
             if not _same_file(fd, path):     # its owner removed it as we got it: again
                 os.close(fd)
                 continue
@@ -213,7 +214,7 @@ def holding(folder, what="folder"):
 def release(folder):
     """Give up the lock of ``folder`` (if held): its file is removed, then unlocked."""
     entry = _held.pop(os.path.realpath(folder), None)
-    _waited.discard(os.path.realpath(folder))
+    _waited.pop(os.path.realpath(folder), None)
     if entry is None:
         return
     fd, path = entry
@@ -230,7 +231,14 @@ def release_all():
 def waited_for(folder):
     """Whether this process holds ``folder`` after waiting for another command that held it
     (which may have just made what this one was about to make)."""
-    return os.path.realpath(folder) in _waited and os.path.realpath(folder) in _held
+    return waited_since(folder) is not None
+
+
+def waited_since(folder):
+    """When (``time.time()``) this process began to wait for the command that held
+    ``folder`` before it, if it holds ``folder`` after such a wait; else None."""
+    key = os.path.realpath(folder)
+    return _waited.get(key) if key in _held else None
 
 
 def held():

@@ -36,6 +36,8 @@ STREAMS = {
     "train_episode": 20, "test_episode": 30, "longterm": 40, "fixed_choice": 41,
     "bench_starts": 50, "bench_episode": 51, "val_episode": 60, "check_episode": 61, "bootstrap": 62,
     "kidnap": 70,
+    # the soak (egoloc.experiments.soak); index: 0 warm-up, 1 the soak; probe: its episode
+    "soak": 72, "soak_probe": 73, "soak_env": 74,
     # the Bayes filter's temperature in Table 1 (egoloc.experiments.table1_temperature):
     # validation views apart from every episode's, and their segmentation noise
     "temperature_views": 64, "temperature_noise": 65,

@@ -163,3 +163,36 @@ def test_locks_are_reentrant_scoped_and_not_taken_in_jobs(tmp_path, monkeypatch)
     monkeypatch.setattr(jobs, "_in_job", True)    # a job: its command holds the folders
     with locks.scope():
         assert not locks.claim(a) and locks.held() == []
+
+
+def test_two_reproduces_on_one_folder_the_second_waits_and_reuses_the_first_run(tmp_path):
+    """Two real `egoloc reproduce --quick` on one checkout: the second names the first,
+    waits, runs no job of its own and prints the first's Table 1 from the very files the
+    first wrote."""
+    argv = [sys.executable, "-m", "egoloc", "reproduce", "--quick", "--workspaces", "ws806",
+            "--jobs", "1"]
+    run = lambda: subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, env=_env())
+    lock = tmp_path / "runs" / "table1-quick" / locks.LOCK_NAME
+    first = run()
+    deadline = time.time() + 120
+    while not (lock.exists() and f'"pid": {first.pid}' in lock.read_text()):
+        assert first.poll() is None and time.time() < deadline, first.communicate()
+        time.sleep(0.2)
+    second = run()
+    out1, err1 = first.communicate(timeout=600)
+    folder = tmp_path / "runs" / "table1-quick"
+    files = lambda: {p.name: p.stat().st_mtime_ns for p in folder.iterdir()
+                     if p.name != locks.LOCK_NAME}
+    written = files()
+    out2, err2 = second.communicate(timeout=600)
+    assert first.returncode == 0 and second.returncode == 0, err1[-2000:] + err2[-2000:]
+    said = err2.splitlines()[0]
+    assert said.startswith(f"egoloc: folder runs/table1-quick is in use by pid {first.pid} ")
+    assert "waiting for it to finish" in said
+    assert "test episodes" in err1 and "test episodes" not in err2    # no job of its own
+    assert "classifiers and planners" not in err2
+    assert out2 == out1 and "# Table 1" in out1
+    # the second rewrote nothing: every file is the first's, and no lock is left
+    assert files() == written and "metrics.json" in written
+    assert not lock.exists()

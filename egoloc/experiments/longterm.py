@@ -97,10 +97,12 @@ def walk_stats(rows, cell_m, block, seed=0, n_boot=2000):
 
 
 @locks.scope()
-def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False):
+def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, force=False,
+        trace=False):
     """The walk; writes metrics.json, episodes.csv, viewpoints.csv (every viewpoint: episode,
     x, y, theta) and path.png into ``out`` (by default ``default_out(cfg)``), which must not
-    hold a walk of other settings unless ``force``."""
+    hold a walk of other settings unless ``force``; with ``trace`` also the per-viewpoint
+    trace of ``egoloc.experiments.parting``."""
     from egoloc import viz, workspace
     from egoloc.episode import LONGTERM_ACTIONS, STUCK_M
 
@@ -111,6 +113,9 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     robot = make_robot(cfg.workspace, cfg.classifier, LONGTERM_ACTIONS, cfg.n_particles,
                        cfg.n_cycles, cfg.seed, runs_root, unstick=cfg.unstick)
     ws, places = robot.ws, robot.places
+    if trace:
+        from egoloc.experiments.parting import Tracer
+        robot.trace = Tracer()
     rng = stream(cfg.seed, "longterm", cfg.walk)
     pose = ws.sample_free_poses(1, rng)[0]
     visited = np.zeros(places.n_classes, bool)
@@ -143,6 +148,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
             near = "" if training else int(_experienced(pose, seen, tree, cfg))
             res = robot.episode(pose, "active", rng, episode_index=index, learn=learn,
                                 continue_walk=True, greedy=not training)
+            if trace:
+                robot.trace.add_cycles(i, res.cycles)
             if training:
                 for c in res.cycles:
                     visited[c.true_class] = True
@@ -207,6 +214,8 @@ def run(cfg=LongtermConfig(), out=None, runs_root="runs/train", progress=True, f
     write_csv(os.path.join(out, "viewpoints.csv"), viewpoints)
     _plot_path(viz, ws, np.array(path), cfg, os.path.join(out, "path.png"))
     write_text(os.path.join(out, "longterm.md"), markdown(metrics, cfg))
+    if trace:
+        robot.trace.save(out)
     return metrics
 
 
@@ -303,10 +312,10 @@ def walks_summary(per_walk):
     return "\n".join(lines) + "\n"
 
 
-def main(cfg, runs_root="runs/train", out=None, force=False):
+def main(cfg, runs_root="runs/train", out=None, force=False, trace=False):
     """``egoloc longterm``: ``run``, then one line of its figures beside the paper's."""
     out = out or default_out(cfg)
-    m, p = run(cfg, out, runs_root=runs_root, force=force), PAPER
+    m, p = run(cfg, out, runs_root=runs_root, force=force, trace=trace), PAPER
     f = lambda v: "n/a" if v is None else f"{v:.1f}"
     return (f"{cfg.workspace} long-term walk: top-1 {f(m['top1'])} (paper {p['top1']}), visited "
             f"{f(m['top1_visited'])} (paper {p['top1_visited']}), not visited "
