@@ -540,7 +540,8 @@ def cmd_fusion(args):
     from egoloc import workspace
     from egoloc.experiments import fusion
     workspace.load(args.workspace)              # an unknown one fails before any folder
-    config = fusion.FusionConfig(args.workspace, args.classifier, args.action, args.n_episodes)
+    config = fusion.FusionConfig(args.workspace, args.classifier, args.action, args.n_episodes,
+                                 args.policy)
     return fusion.run(config, out=args.out, runs_root=args.runs)
 
 
@@ -833,8 +834,11 @@ def build_parser():
                     default=FusionConfig.action,
                     help="index into Table 1's actions, a turn in place (default 3: +90 deg)")
     _field(fu, "--episodes", FusionConfig, "n_episodes")
+    _field(fu, "--policy", FusionConfig, "policy", choices=("fixed", "random"),
+           help="the fixed turn of --action, or random actions of Table 1's set (then no "
+                "particle-free fusion: the two filters only)")
     fu.add_argument("--runs", default=TRAINED, help="trained classifiers")
-    fu.add_argument("--out", help="folder (default runs/fusion/WS)")
+    fu.add_argument("--out", help="folder (default runs/fusion/WS[-CLASSIFIER][-random])")
     fu.set_defaults(func=cmd_fusion)
     return p
 

@@ -81,3 +81,48 @@ def test_calibration_against_figures_worked_by_hand():
     # a true class with no mass costs the floor, not infinity
     assert fusion.calibration(np.array([[1.0, 0.0]]), np.array([1]))["nll"] == \
         pytest.approx(-np.log(1e-6))
+
+
+def test_a_distribution_with_no_mass_reads_as_uniform_and_mass_counts_particles():
+    c = fusion.calibration(np.array([[0.0, 0.0, 0.0, 0.0]]), np.array([2]))
+    assert c["mass_on_true"] == pytest.approx(0.25) and c["nll"] == pytest.approx(np.log(4))
+    cls = np.array([0, 0, 3, -1, 3, 3])
+    assert fusion.particle_mass(cls, 5).tolist() == [2 / 6, 0, 0, 3 / 6, 0]
+
+
+def test_random_actions_calibrate_both_filters_at_every_viewpoint(presets, perceived_histogram,
+                                                                  tmp_path):
+    """A small run of egoloc fusion --policy random on Table 1's robot: the same views and
+    actions for both filters, calibration by viewpoint recounted from the recorded states."""
+    import json
+    import os
+    from egoloc import classifiers
+    ws = presets["ws806"]
+    _, clf = perceived_histogram(ws, 300)
+    root = str(tmp_path / "train")
+    path = classifiers.model_path("ws806", "histogram", root=root)
+    os.makedirs(os.path.dirname(path))
+    clf.save(path, classifiers.provenance("ws806", "grid", "none"))
+    cfg = fusion.FusionConfig("ws806", "histogram", n_episodes=8, policy="random")
+    assert fusion.default_out(cfg) == os.path.join("runs", "fusion", "ws806-histogram-random")
+    r = fusion.record_episodes(cfg, root)
+    assert r["rrpf_states"].shape == r["bayes_states"].shape == (8, 4, clf.n_classes)
+    np.testing.assert_allclose(r["bayes_states"].sum(axis=2), 1.0)     # a posterior
+    assert np.all(r["rrpf_mass"].sum(axis=2) <= 1.0 + 1e-12)
+    by_view = fusion.calibration_by_viewpoint(r)
+    assert list(by_view) == list(fusion.READINGS) and all(len(v) == 4 for v in by_view.values())
+    t, inside = 2, r["truth"][:, 2] >= 0
+    y = r["truth"][inside, 2]
+    assert by_view["Bayesian particle filter"][t]["mass_on_true"] == pytest.approx(
+        float(np.mean(r["bayes_states"][inside, t][np.arange(len(y)), y])))
+    out = str(tmp_path / "f")
+    fusion.run(cfg, out=out, runs_root=root)
+    saved = json.load(open(os.path.join(out, "fusion.json")))
+    assert set(saved["top1"]) == {"rrpf", "Bayesian particle filter"}
+    assert len(saved["calibration_by_viewpoint"]["RRPF, particle mass"]) == 4
+    assert os.path.exists(os.path.join(out, "reliability.png"))
+
+
+def test_an_unknown_policy_is_refused():
+    with pytest.raises(ValueError, match="policy must be one of fixed, random"):
+        fusion.FusionConfig(policy="spin")

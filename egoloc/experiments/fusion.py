@@ -10,8 +10,13 @@ paper's rule the evidence is the view's reciprocal ranks; by Bayes it is the log
 the classifier's scores at a temperature T, fit by the negative log-likelihood of the true
 class on the single views of the other half of the episodes (two folds). The paper's filter
 (RRPF) and the Bayesian particle filter (``egoloc.bayes``, each fold at the other fold's T)
-run on the very same views, so each episode pairs; their calibration at the last viewpoint is
-measured too. Writes runs/fusion/WS/ (config.json, fusion.json, fusion.md).
+run on the very same views, so each episode pairs. Their calibration is measured at every
+viewpoint: the Bayesian filter's class posterior, the RRPF's class scores through a softmax at
+a temperature fit on the other fold's episodes (its scores are no probabilities), and the
+RRPF's particle mass per class. With ``policy="random"`` the episodes take random actions of
+Table 1's set instead (passive mode); the particle-free fusion needs a turn in place, so
+only the two filters are compared then. Writes runs/fusion/WS[-CLASSIFIER][-random]/
+(config.json, fusion.json, fusion.md, reliability.png).
 """
 from __future__ import annotations
 
@@ -34,6 +39,17 @@ class FusionConfig:
     classifier: str = "gcn"
     action: int = 3                    # +90 degrees in place
     n_episodes: int = 1_000
+    policy: str = "fixed"              # or "random": random actions (passive mode)
+
+    def __post_init__(self):
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got "
+                             f"{self.policy!r}")
+
+
+POLICIES = ("fixed", "random")
+READINGS = ("RRPF, tempered softmax of its class scores", "RRPF, particle mass",
+            "Bayesian particle filter")
 
 
 # The RRPF's class estimate at the last viewpoint read other ways from its particles (the
@@ -100,34 +116,52 @@ def fold_temperatures(scores, truth):
                             truth[folds != f].reshape(-1)) for f in (0, 1)]
 
 
+def particle_mass(cls, n_classes):
+    """(K,) share of the particles in each class (those outside every class, -1, count in
+    the total)."""
+    return np.bincount(cls[cls >= 0], minlength=n_classes) / len(cls)
+
+
 def play(robot, recording, cfg, indices):
-    """The fixed turn on validation episodes ``indices`` with the robot's filter: per-view
-    scores (m, L, K), true classes (m, L), the filter's top-1 (m, L), its class scores at the
-    last viewpoint (m, K) and the particles' (cls, score) there."""
+    """The policy on validation episodes ``indices`` with the robot's filter: per-view scores
+    (m, L, K), true classes (m, L), the filter's top-1 (m, L), its class scores (m, L, K) and
+    particle mass per class (m, L, K) at every viewpoint, and the particles' (cls, score) at
+    the last."""
     from tqdm import tqdm
     from egoloc.experiments.table1_config import Table1Config
     seed = Table1Config().seed
     starts = start_poses(robot.ws, cfg.n_episodes, seed, "check_starts")
-    scores, truth, top1, last, particles = [], [], [], [], []
-    for i in tqdm(indices, desc=f"{cfg.workspace} {type(robot.pf).__name__}", unit="episode"):
-        recording.rows = []
-        res = robot.episode(starts[i], "active", stream(seed, "check_episode", i),
-                            episode_index=int(i))
-        scores.append(np.stack(recording.rows))
-        truth.append([c.true_class for c in res.cycles])
-        top1.append([c.top1 for c in res.cycles])
-        last.append(robot.pf.class_scores())
-        state = robot.pf.state()
-        particles.append((state["cls"], state.get("score")))   # RRPF only: the score
-    return np.stack(scores), np.array(truth), np.array(top1), np.stack(last), particles
+    mode = "active" if cfg.policy == "fixed" else "passive"
+    n_classes = robot.places.n_classes
+    states, masses = [], []
+    robot.trace = lambda scores, state: (states.append(state),
+                                         masses.append(particle_mass(robot.pf._cls,
+                                                                     n_classes)))
+    scores, truth, top1, particles = [], [], [], []
+    try:
+        for i in tqdm(indices, desc=f"{cfg.workspace} {type(robot.pf).__name__}",
+                      unit="episode"):
+            recording.rows = []
+            res = robot.episode(starts[i], mode, stream(seed, "check_episode", i),
+                                episode_index=int(i))
+            scores.append(np.stack(recording.rows))
+            truth.append([c.true_class for c in res.cycles])
+            top1.append([c.top1 for c in res.cycles])
+            state = robot.pf.state()
+            particles.append((state["cls"], state.get("score")))   # RRPF only: the score
+    finally:
+        robot.trace = None
+    shape = (len(indices), robot.n_cycles, n_classes)
+    return (np.stack(scores), np.array(truth), np.array(top1),
+            np.array(states).reshape(shape), np.array(masses).reshape(shape), particles)
 
 
 def record_episodes(cfg, runs_root="runs/train"):
-    """The fixed turn on the validation episodes with Table 1's robot, first with the RRPF
-    and then, on the very same views, with the Bayesian filter (each fold's episodes at the
+    """The policy on the validation episodes with Table 1's robot, first with the RRPF and
+    then, on the very same views, with the Bayesian filter (each fold's episodes at the
     temperature fit on the other fold). Returns {'scores' (n, L, K), 'truth' (n, L),
-    'rrpf_top1' (n, L), 'rrpf_last' (n, K), 'pooled' {name: (n,)}, 'bayes_top1' (n,),
-    'bayes_last' (n, K), 'temperatures', 'n_bins'}."""
+    'rrpf_top1' (n, L), 'rrpf_states' and 'rrpf_mass' (n, L, K), 'pooled' {name: (n,)},
+    'bayes_top1' (n,), 'bayes_states' (n, L, K), 'temperatures', 'n_bins'}."""
     from egoloc.bayes import BayesPF
     from egoloc.experiments.table1_cells import robot_of
     from egoloc.experiments.table1_config import Table1Config
@@ -137,22 +171,23 @@ def record_episodes(cfg, runs_root="runs/train"):
     recording = _RecordingClassifier(robot.classifier)
     robot.classifier, robot.planner = recording, FixedAction(cfg.action)
     everything = np.arange(cfg.n_episodes)
-    scores, truth, top1, last, particles = play(robot, recording, cfg, everything)
+    scores, truth, top1, states, masses, particles = play(robot, recording, cfg, everything)
     n_classes = robot.places.n_classes
-    out = {"scores": scores, "truth": truth, "rrpf_top1": top1, "rrpf_last": last,
-           "n_bins": robot.places.n_bins, "temperatures": fold_temperatures(scores, truth),
+    out = {"scores": scores, "truth": truth, "rrpf_top1": top1, "rrpf_states": states,
+           "rrpf_mass": masses, "n_bins": robot.places.n_bins,
+           "temperatures": fold_temperatures(scores, truth),
            "pooled": {name: np.array([pooled_top1(c, sc, n_classes, name)
                                       for c, sc in particles]) for name in POOLINGS},
            "bayes_top1": np.empty(cfg.n_episodes, np.int64),
-           "bayes_last": np.empty((cfg.n_episodes, n_classes))}
+           "bayes_states": np.empty_like(states)}
     for f, temperature in enumerate(out["temperatures"]):
         robot.pf = BayesPF(robot.ws, robot.places, table1.n_particles, seed=table1.seed,
                            temperature=temperature)
         mine = everything[everything % 2 == f]
-        seen, _, b_top1, b_last, _ = play(robot, recording, cfg, mine)
+        seen, _, b_top1, b_states, _, _ = play(robot, recording, cfg, mine)
         if not np.array_equal(seen, scores[mine]):
             raise RuntimeError("the Bayesian filter's episodes saw other views than the RRPF's")
-        out["bayes_top1"][mine], out["bayes_last"][mine] = b_top1[:, -1], b_last
+        out["bayes_top1"][mine], out["bayes_states"][mine] = b_top1[:, -1], b_states
     return out
 
 
@@ -162,17 +197,36 @@ def calibration(probabilities, true_class, floor=1e-6, n_bins=10):
     confidence's expected calibration error (``n_bins`` equal-width bins) and mean entropy
     (nats)."""
     p = np.clip(probabilities, 0.0, None)
-    p = p / p.sum(axis=1, keepdims=True)
+    total = p.sum(axis=1, keepdims=True)
+    p = np.where(total > 0, p / np.where(total > 0, total, 1.0), 1.0 / p.shape[1])  # none: uniform
     on_true = p[np.arange(len(p)), true_class]
     confidence, right = p.max(axis=1), p.argmax(axis=1) == true_class
     which = np.minimum((confidence * n_bins).astype(int), n_bins - 1)
-    ece = sum(abs(confidence[which == b].mean() - right[which == b].mean()) * np.mean(which == b)
-              for b in range(n_bins) if np.any(which == b))
+    bins = [(float(confidence[which == b].mean()), float(right[which == b].mean()),
+             int(np.sum(which == b))) for b in range(n_bins) if np.any(which == b)]
+    ece = sum(abs(c - a) * k / len(p) for c, a, k in bins)
     with np.errstate(divide="ignore", invalid="ignore"):
         entropy = -np.nansum(np.where(p > 0, p * np.log(p), 0.0), axis=1)
     return {"nll": float(np.mean(-np.log(np.maximum(on_true, floor)))),
             "mass_on_true": float(on_true.mean()), "ece": float(ece),
-            "entropy": float(entropy.mean())}
+            "entropy": float(entropy.mean()), "top1": float(right.mean()),
+            "reliability": bins}
+
+
+def calibration_by_viewpoint(r):
+    """{reading: [calibration at viewpoint 1, ..., L]} over the episodes whose true pose is
+    in a place at that viewpoint, for READINGS (the RRPF's tempered scores with each fold's
+    temperature fit on the other fold's episodes at the same viewpoint)."""
+    out = {name: [] for name in READINGS}
+    for t in range(r["truth"].shape[1]):
+        truth = r["truth"][:, t]
+        inside = truth >= 0
+        y = truth[inside]
+        for name, p in zip(READINGS, (rrpf_probabilities(r["rrpf_states"][inside, t], y),
+                                      r["rrpf_mass"][inside, t],
+                                      r["bayes_states"][inside, t])):
+            out[name].append(calibration(p, y))
+    return out
 
 
 def rrpf_probabilities(last, truth_final):
@@ -219,11 +273,14 @@ def analyse(scores, truth, rrpf_top1, shift, n_bins, pooled=None, temperatures=N
     return success, errors, temperatures, float(np.mean(moved[truth[:, 1:] >= 0]))
 
 
-def markdown(cfg, success, errors, temperatures, moved, calib=None):
-    """fusion.md's text."""
+def markdown(cfg, success, errors, temperatures, moved, by_view):
+    """fusion.md's text (``errors`` and ``moved`` None: no particle-free fusion)."""
     n = len(success["rrpf"])
-    lines = [f"# Particle-free fusion against the filter ({cfg.workspace}, {cfg.classifier})", "",
-             f"Always action {cfg.action} {TABLE1_ACTIONS[cfg.action]} on {n} validation "
+    policy = (f"Always action {cfg.action} {TABLE1_ACTIONS[cfg.action]}"
+              if cfg.policy == "fixed" else "Random actions of Table 1's set")
+    lines = [f"# Particle-free fusion against the filter ({cfg.workspace}, {cfg.classifier}, "
+             f"{cfg.policy} policy)", "",
+             f"{policy} on {n} validation "
              f"episodes (streams check_starts / check_episode), Table 1's robot; top-1 at the "
              f"last viewpoint with 95 % Wilson intervals; p: exact McNemar against the RRPF on "
              f"the same episodes. Bayes' temperature, fit on the other fold's single views: "
@@ -236,44 +293,48 @@ def markdown(cfg, success, errors, temperatures, moved, calib=None):
         p = "" if name == "rrpf" else f"{mcnemar_p(base, s):.2g}"
         lines.append(f"| {name} | **{100 * s.mean():.1f}** [{100 * lo:.1f}, {100 * hi:.1f}] | "
                      f"{diff} | {p} |")
-    lines += ["", "The RRPF's errors at the last viewpoint, by kind (share of its errors):", "",
-              "| kind | share (%) |", "|---|---|"]
-    lines += [f"| {kind} | {100 * share:.1f} |" for kind, share in errors.items()]
-    lines += ["", f"The true heading bin moved other than by the commanded shift (the turn's "
-                  f"actuation noise) at {100 * moved:.1f} % of the steps.", ""]
-    if calib:
-        lines += ["Calibration at the last viewpoint (episodes whose true pose is in a place): "
-                  "negative log-likelihood of the true class (its probability floored at "
-                  "1e-6), mean probability on it, expected calibration error of the top-1 "
-                  "confidence (10 bins), mean entropy (nats). The RRPF's scores are made "
-                  "probabilities by a softmax at a temperature fit on the other fold.", "",
-                  "| filter | NLL | mass on the true class | ECE | entropy |",
-                  "|---|---|---|---|---|"]
-        lines += [f"| {name} | {c['nll']:.3f} | {c['mass_on_true']:.3f} | {c['ece']:.3f} | "
-                  f"{c['entropy']:.3f} |" for name, c in calib.items()]
-        lines.append("")
+    if errors is not None:
+        lines += ["", "The RRPF's errors at the last viewpoint, by kind (share of its errors):",
+                  "", "| kind | share (%) |", "|---|---|"]
+        lines += [f"| {kind} | {100 * share:.1f} |" for kind, share in errors.items()]
+        lines += ["", f"The true heading bin moved other than by the commanded shift (the "
+                      f"turn's actuation noise) at {100 * moved:.1f} % of the steps."]
+    lines += ["", "Calibration at each viewpoint (episodes whose true pose is in a place): "
+              "negative log-likelihood of the true class (its probability floored at 1e-6), "
+              "mean probability on it, expected calibration error of the top-1 confidence "
+              "(10 bins), mean entropy (nats). The RRPF's class scores are made probabilities "
+              "by a softmax at a temperature fit on the other fold's episodes at the same "
+              "viewpoint; its particle mass is the share of particles per class. Picture: "
+              "reliability.png.", "",
+              "| reading | viewpoint | NLL | mass on the true class | ECE | entropy |",
+              "|---|---|---|---|---|---|"]
+    for name, views in by_view.items():
+        lines += [f"| {name} | {t + 1} | {c['nll']:.3f} | {c['mass_on_true']:.3f} | "
+                  f"{c['ece']:.3f} | {c['entropy']:.3f} |" for t, c in enumerate(views)]
+    lines.append("")
     return "\n".join(lines)
 
 
 def run(cfg, out=None, runs_root="runs/train"):
     """``egoloc fusion``: record, analyse and write; returns fusion.md's text."""
     r_deg, f_m = TABLE1_ACTIONS[cfg.action]
-    if f_m != 0:
+    if f_m != 0 and cfg.policy == "fixed":
         raise ValueError(f"the particle-free fusion needs a turn in place; action {cfg.action} "
                          f"is {TABLE1_ACTIONS[cfg.action]}")
-    from egoloc.workspace.frames import key
-    out = out or os.path.join("runs", "fusion", key(cfg.workspace))
+    out = out or default_out(cfg)
     r = record_episodes(cfg, runs_root)
-    shift = int(round(r_deg / (360.0 / r["n_bins"])))
-    success, errors, temperatures, moved = analyse(
-        r["scores"], r["truth"], r["rrpf_top1"], shift, r["n_bins"], r["pooled"],
-        r["temperatures"], r["bayes_top1"])
     final = r["truth"][:, -1]
-    inside = final >= 0
-    calib = {"RRPF, tempered softmax of its class scores": calibration(
-                 rrpf_probabilities(r["rrpf_last"][inside], final[inside]), final[inside]),
-             "Bayesian particle filter": calibration(r["bayes_last"][inside], final[inside])}
-    text = markdown(cfg, success, errors, temperatures, moved, calib)
+    if cfg.policy == "fixed":
+        shift = int(round(r_deg / (360.0 / r["n_bins"])))
+        success, errors, temperatures, moved = analyse(
+            r["scores"], r["truth"], r["rrpf_top1"], shift, r["n_bins"], r["pooled"],
+            r["temperatures"], r["bayes_top1"])
+    else:                                  # no particle-free fusion of random drives
+        success = {"rrpf": r["rrpf_top1"][:, -1] == final,
+                   "Bayesian particle filter": r["bayes_top1"] == final}
+        errors, temperatures, moved = None, r["temperatures"], None
+    by_view = calibration_by_viewpoint(r)
+    text = markdown(cfg, success, errors, temperatures, moved, by_view)
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "fusion.json"), {
@@ -281,6 +342,42 @@ def run(cfg, out=None, runs_root="runs/train"):
         "p_vs_rrpf": {k: mcnemar_p(success["rrpf"], v) for k, v in success.items()
                       if k != "rrpf"},
         "rrpf_errors": errors, "temperatures": temperatures, "bin_moved_by_noise": moved,
-        "calibration_last_view": calib})
+        "calibration_last_view": {k: v[-1] for k, v in by_view.items()},
+        "calibration_by_viewpoint": by_view})
     write_text(os.path.join(out, "fusion.md"), text)
+    reliability_figure(by_view, cfg, os.path.join(out, "reliability.png"))
     return text
+
+
+def default_out(cfg):
+    """runs/fusion/WS[-CLASSIFIER][-random] (the GCN and the fixed turn: no suffix)."""
+    from egoloc.workspace.frames import key
+    return os.path.join("runs", "fusion", key(cfg.workspace)
+                        + ("" if cfg.classifier == "gcn" else f"-{cfg.classifier}")
+                        + ("" if cfg.policy == "fixed" else f"-{cfg.policy}"))
+
+
+def reliability_figure(by_view, cfg, path):
+    """Left: the reliability diagram at the last viewpoint (accuracy against top-1
+    confidence, one point per confidence bin, its area the bin's episodes); right: NLL of
+    the true class by viewpoint."""
+    import matplotlib.pyplot as plt
+    from egoloc import viz
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2))
+    ax1.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    for (name, views), marker in zip(by_view.items(), "o^s"):
+        c, a, k = zip(*views[-1]["reliability"])
+        total = sum(k)
+        ax1.plot(c, a, marker=marker, lw=1, label=f"{name} (ECE {views[-1]['ece']:.3f})")
+        ax1.scatter(c, a, s=[600 * n / total for n in k], alpha=0.25)
+        ax2.plot(range(1, len(views) + 1), [v["nll"] for v in views], marker=marker,
+                 label=name)
+    ax1.set(xlim=(0, 1), ylim=(0, 1), xlabel="top-1 confidence", ylabel="top-1 accuracy",
+            title=f"{cfg.workspace} {cfg.classifier}, {cfg.policy} policy: last viewpoint")
+    ax1.legend(fontsize=7, loc="upper left")
+    ax2.set(xlabel="viewpoint", ylabel="NLL of the true class (nats)",
+            title="calibration by viewpoint")
+    ax2.set_xticks(range(1, len(next(iter(by_view.values()))) + 1))
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    viz.save(fig, path, dpi=110)

@@ -31,6 +31,11 @@ PUBLISHED = (
     "longterm/*/longterm.md",                 # egoloc longterm WS [--walk N]
     "longterm/*/path.png",
     "longterm/walks.md",                      # the long walks' table over several walks
+    "longterm/parting-*.md",                  # egoloc parting A B --out runs/longterm/parting-NAME.md
+    "soak/*/soak.md",                         # egoloc soak [WS]
+    "soak/*/metrics.json",
+    "soak/*/moments.csv",
+    "soak/*/soak.png",
     "kidnap/*/kidnap.md",                     # egoloc kidnap WS
     "kidnap/*/recovery.png",
     "speedup/speedup.md",                     # egoloc speedup
