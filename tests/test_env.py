@@ -109,7 +109,8 @@ def test_a_vectorised_env_trains_stable_baselines3s_ppo_a_few_steps(robot):
     venv = make_vec_env(one_env, n_envs=2, seed=0)
     obs = venv.reset()
     assert obs.shape == (2, robot.places.n_classes) and obs.dtype == np.float32
-    model = PPO("MlpPolicy", venv, n_steps=12, batch_size=12, n_epochs=1, seed=0)
+    from egoloc.experiments.sb3_peer import silent
+    model = silent(PPO("MlpPolicy", venv, n_steps=12, batch_size=12, n_epochs=1, seed=0))
     model.learn(24)
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (2,) and all(0 <= a < 9 for a in actions)
@@ -119,9 +120,9 @@ def test_the_peer_adapter_acts_as_its_policy_does_in_the_env(robot):
     """SB3Planner (egoloc peer) in Robot.episode takes the actions that the PPO policy takes
     on the env's float32 observations, so the peer's Table 1 episodes are the env's."""
     from stable_baselines3 import PPO
-    from egoloc.experiments.sb3_peer import SB3Planner
+    from egoloc.experiments.sb3_peer import SB3Planner, silent
     env = egoloc_env.ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32, seed=0)
-    model = PPO("MlpPolicy", env, n_steps=30, batch_size=30, n_epochs=2, seed=0)
+    model = silent(PPO("MlpPolicy", env, n_steps=30, batch_size=30, n_epochs=2, seed=0))
     model.learn(60)
     robot.planner = SB3Planner(model)
     for i, start in enumerate(robot.ws.sample_free_poses(6, np.random.default_rng(8))):

@@ -33,6 +33,14 @@ class PeerConfig:
     runs_root: str = "runs/train"    # its classifiers
 
 
+def silent(model):
+    """``model`` with a logger that writes nothing: by default each learn() makes an empty
+    SB3-<time> folder in the temporary directory."""
+    from stable_baselines3.common.logger import Logger
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
+
 class SB3Planner:
     """A stable-baselines3 policy as a ``Planner``: the greedy action for the float32 class
     scores."""
@@ -67,7 +75,7 @@ def _cell(cfg, ws_name, clf_name, runs_root, table1_dir, out):
     robot = robot_of(cfg, ws_name, clf_name, runs_root)
     load_planner(table1_dir, ws_name, clf_name, robot.classifier)   # the run's classifier?
     env = ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32, seed=cfg.seed)
-    model = PPO("MlpPolicy", env, seed=cfg.seed, verbose=0, device="cpu", **PPO_PARAMS)
+    model = silent(PPO("MlpPolicy", env, seed=cfg.seed, verbose=0, device="cpu", **PPO_PARAMS))
     model.learn(total_timesteps=cfg.n_train_episodes * (cfg.n_cycles - 1))
     with atomic(model_path(out, ws_name, clf_name)) as tmp:
         model.save(tmp)
