@@ -541,7 +541,7 @@ def cmd_fusion(args):
     from egoloc.experiments import fusion
     workspace.load(args.workspace)              # an unknown one fails before any folder
     config = fusion.FusionConfig(args.workspace, args.classifier, args.action, args.n_episodes,
-                                 args.policy)
+                                 args.policy, args.variants)
     return fusion.run(config, out=args.out, runs_root=args.runs)
 
 
@@ -837,6 +837,9 @@ def build_parser():
     _field(fu, "--policy", FusionConfig, "policy", choices=("fixed", "random"),
            help="the fixed turn of --action, or random actions of Table 1's set (then no "
                 "particle-free fusion: the two filters only)")
+    fu.add_argument("--variants", action="store_true",
+                    help="also the RRPF's resampling variants on the same views, one chosen "
+                         "on the even episodes and scored on the odd ones")
     fu.add_argument("--runs", default=TRAINED, help="trained classifiers")
     fu.add_argument("--out", help="folder (default runs/fusion/WS[-CLASSIFIER][-random])")
     fu.set_defaults(func=cmd_fusion)

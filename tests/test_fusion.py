@@ -126,3 +126,17 @@ def test_random_actions_calibrate_both_filters_at_every_viewpoint(presets, perce
 def test_an_unknown_policy_is_refused():
     with pytest.raises(ValueError, match="policy must be one of fixed, random"):
         fusion.FusionConfig(policy="spin")
+
+
+def test_the_variant_is_chosen_on_the_even_episodes_and_scored_on_the_odd():
+    final = np.zeros(8, int)
+    # "a" right on every even episode and no odd one; "b" right on half of each
+    top = {"paper": np.array([0, 1, 1, 1, 0, 1, 1, 1]),
+           "a": np.array([0, 1, 0, 1, 0, 1, 0, 1]),
+           "b": np.array([0, 0, 1, 1, 0, 0, 1, 1])}
+    reference = np.array([1, 1, 1, 1, 1, 1, 1, 1], bool)
+    v = fusion.choose_variant(top, final, reference)
+    assert v["chosen"] == "a"
+    assert v["table"]["a"] == {"even": 100.0, "odd": 0.0}
+    assert v["table"]["b"] == {"even": 50.0, "odd": 50.0}
+    assert v["odd_minus_reference"] == -100.0 and v["reference_odd"] == 100.0

@@ -40,6 +40,7 @@ class FusionConfig:
     action: int = 3                    # +90 degrees in place
     n_episodes: int = 1_000
     policy: str = "fixed"              # or "random": random actions (passive mode)
+    variants: bool = False             # also the RRPF_VARIANTS on the same views
 
     def __post_init__(self):
         if self.policy not in POLICIES:
@@ -48,6 +49,14 @@ class FusionConfig:
 
 
 POLICIES = ("fixed", "random")
+# RRPF options that keep the paper's fusion rule (each particle's score, the sum of its
+# views' reciprocal ranks) and change how it resamples: candidates for a remedy, chosen on
+# the even episodes and reported on the odd ones (``egoloc fusion --variants``)
+RRPF_VARIANTS = {"paper": {}, "score squared": {"weight": "square"},
+                 "exp, tau 0.3": {"weight": "exp", "tau": 0.3},
+                 "exp, tau 1": {"weight": "exp", "tau": 1.0},
+                 "ESS below 0.5": {"min_ess": 0.5},
+                 "ESS below 0.5, exp, tau 1": {"min_ess": 0.5, "weight": "exp", "tau": 1.0}}
 READINGS = ("RRPF, tempered softmax of its class scores", "RRPF, particle mass",
             "Bayesian particle filter")
 
@@ -188,7 +197,34 @@ def record_episodes(cfg, runs_root="runs/train"):
         if not np.array_equal(seen, scores[mine]):
             raise RuntimeError("the Bayesian filter's episodes saw other views than the RRPF's")
         out["bayes_top1"][mine], out["bayes_states"][mine] = b_top1[:, -1], b_states
+    if cfg.variants:
+        from egoloc.rrpf import RRPF
+        out["variants_top1"] = {}
+        for name, options in RRPF_VARIANTS.items():
+            robot.pf = RRPF(robot.ws, robot.places, table1.n_particles, seed=table1.seed,
+                            **options)
+            seen, _, v_top1, _, _, _ = play(robot, recording, cfg, everything)
+            if not np.array_equal(seen, scores):
+                raise RuntimeError(f"the RRPF variant {name!r} saw other views")
+            out["variants_top1"][name] = v_top1[:, -1]
     return out
+
+
+def choose_variant(variants_top1, final, reference):
+    """The variant of highest top-1 on the even episodes; each variant's top-1 (%) on the
+    even and the odd episodes, and on the odd ones the chosen variant's difference from
+    ``reference`` (the paper's rule without particles, (n,) successes) in points with the
+    exact McNemar p."""
+    even = np.arange(len(final)) % 2 == 0
+    right = {name: top == final for name, top in variants_top1.items()}
+    table = {name: {"even": 100 * float(r[even].mean()), "odd": 100 * float(r[~even].mean())}
+             for name, r in right.items()}
+    chosen = max(table, key=lambda name: (table[name]["even"], name == "paper"))
+    return {"table": table, "chosen": chosen,
+            "odd_minus_reference": 100 * float(right[chosen][~even].mean()
+                                               - reference[~even].mean()),
+            "odd_p": mcnemar_p(reference[~even], right[chosen][~even]),
+            "reference_odd": 100 * float(reference[~even].mean())}
 
 
 def calibration(probabilities, true_class, floor=1e-6, n_bins=10):
@@ -335,6 +371,11 @@ def run(cfg, out=None, runs_root="runs/train"):
         errors, temperatures, moved = None, r["temperatures"], None
     by_view = calibration_by_viewpoint(r)
     text = markdown(cfg, success, errors, temperatures, moved, by_view)
+    variants = None
+    if cfg.variants and cfg.policy == "fixed":
+        variants = choose_variant(r["variants_top1"], final,
+                                  success["paper's rule, no particles"])
+        text += variants_markdown(variants)
     os.makedirs(out, exist_ok=True)
     write_json(os.path.join(out, "config.json"), asdict(cfg))
     write_json(os.path.join(out, "fusion.json"), {
@@ -343,10 +384,22 @@ def run(cfg, out=None, runs_root="runs/train"):
                       if k != "rrpf"},
         "rrpf_errors": errors, "temperatures": temperatures, "bin_moved_by_noise": moved,
         "calibration_last_view": {k: v[-1] for k, v in by_view.items()},
-        "calibration_by_viewpoint": by_view})
+        "calibration_by_viewpoint": by_view, "rrpf_variants": variants})
     write_text(os.path.join(out, "fusion.md"), text)
     reliability_figure(by_view, cfg, os.path.join(out, "reliability.png"))
     return text
+
+
+def variants_markdown(v):
+    lines = ["RRPF resampling variants on the same views (the paper's fusion rule kept): "
+             "top-1 (%) at the last viewpoint on the even and the odd episodes; the variant "
+             "is chosen on the even ones.", "", "| variant | even | odd |", "|---|---|---|"]
+    lines += [f"| {name}{' (chosen)' if name == v['chosen'] else ''} | {t['even']:.1f} | "
+              f"{t['odd']:.1f} |" for name, t in v["table"].items()]
+    lines += ["", f"On the odd episodes the chosen variant is {v['odd_minus_reference']:+.1f} "
+              f"points from the paper's rule without particles ({v['reference_odd']:.1f} %; "
+              f"exact McNemar p = {v['odd_p']:.2g}).", ""]
+    return "\n".join(lines)
 
 
 def default_out(cfg):
