@@ -129,6 +129,15 @@ COMMANDS = (
          "A ceiling on the gain of any planner over the best fixed action: an oracle that "
          "knows the true pose (--knows) picks each action by what-if rollouts, on "
          "validation episodes."),
+        ("planner-choice", "a planner over the Bayes belief chosen on validation, tested on "
+                           "other validation episodes -> runs/planner_choice/CLASSIFIER/",
+         "egoloc reproduce --filter bayes",
+         "the Bayes-filter Table 1 run in runs/table1-bayes/ (its planners, best fixed "
+         "actions, temperatures and test rows), its classifiers and datasets",
+         "Per preset: the NNQL, trained, look-ahead and information-gain (horizons 1 and 2) "
+         "planners on one set of validation episodes, the best chosen; on a second set the "
+         "chosen one against the best fixed action (exact McNemar p); then on Table 1's "
+         "test episodes, as it falls."),
         ("kidnap", "recovery from kidnappings -> runs/kidnap/WS/",
          "egoloc train WS", "the classifier in runs/train/WS-CLASSIFIER/, which egoloc "
                             "reproduce also trains",
@@ -470,6 +479,14 @@ def cmd_bench(args):
     return bench.main(args.out, args.baseline or None, args.rounds)
 
 
+def cmd_planner_choice(args):
+    from egoloc.experiments import planner_choice
+    choice = planner_choice.ChoiceConfig(tuple(args.workspaces.split(",")), args.classifier,
+                                         args.n_choice, args.n_confirm)
+    with _runner(args) as runner:
+        return planner_choice.run(choice, args.table1, args.runs, args.root, args.out, runner)
+
+
 def cmd_parting(args):
     from egoloc.experiments import parting
     return parting.main(args.a, args.b, args.out)
@@ -749,6 +766,22 @@ def build_parser():
     d.add_argument("-o", "--output", default="runs/demo")
     d.add_argument("--seed", type=_bounded("seed"), default=0)
     d.set_defaults(func=cmd_demo)
+
+    from egoloc.experiments.planner_choice import ChoiceConfig
+    pc = _add_command(sub, "planner-choice")
+    pc.add_argument("--workspaces", default=",".join(ChoiceConfig.workspaces),
+                    help="comma-separated presets")
+    _field(pc, "--classifier", ChoiceConfig, "classifier", choices=CLASSIFIERS)
+    _field(pc, "--choice-episodes", ChoiceConfig, "n_choice", type=_bounded("episodes"))
+    _field(pc, "--confirm-episodes", ChoiceConfig, "n_confirm", type=_bounded("episodes"))
+    pc.add_argument("--table1", default="runs/table1-bayes",
+                    help="the Bayes-filter Table 1 run (default runs/table1-bayes)")
+    pc.add_argument("--runs", default=TRAINED, help="trained classifiers")
+    pc.add_argument("--root", default=DATA, help="dataset folder")
+    pc.add_argument("--out", help="folder (default runs/planner_choice/CLASSIFIER)")
+    _jobs_options(pc)
+    _no_wait(pc)
+    pc.set_defaults(func=cmd_planner_choice)
 
     pt = _add_command(sub, "parting")
     pt.add_argument("a", metavar="A", help="a walk's folder written with --trace")

@@ -38,6 +38,9 @@ STREAMS = {
     "kidnap": 70,
     # the soak (egoloc.experiments.soak); index: 0 warm-up, 1 the soak; probe: its episode
     "soak": 72, "soak_probe": 73, "soak_env": 74,
+    # egoloc planner-choice: the validation episodes that choose a planner and those that
+    # test the chosen one (apart from every other experiment's)
+    "choice_starts": 75, "choice_episode": 76, "confirm_starts": 77, "confirm_episode": 78,
     # the Bayes filter's temperature in Table 1 (egoloc.experiments.table1_temperature):
     # validation views apart from every episode's, and their segmentation noise
     "temperature_views": 64, "temperature_noise": 65,

@@ -98,10 +98,12 @@ def test_every_command_is_in_exactly_one_group_in_order(capsys):
     blocks = dict(zip(GROUPS, (listing[a:b] for a, b in zip(starts, starts[1:] + [None]))))
     expected = {"run and look": {"workspace", "render", "episode", "demo"},
                 "reproduce": {"reproduce"},
-                "studies": {"longterm", "parting", "walks", "study", "headroom", "kidnap", "sweep",
+                "studies": {"longterm", "parting", "walks", "study", "headroom",
+                            "planner-choice", "kidnap", "sweep",
                             "coarseness", "peer", "learning-curve", "histogram-study",
                             "histogram-fit", "filter-ablation", "fusion"},
-                "benchmarks": {"bench", "soak", "speedup"}, "data": {"dataset", "export", "train"},
+                "benchmarks": {"bench", "soak", "speedup"},
+                "data": {"dataset", "export", "train"},
                 "maintenance": {"docs"}}
     commands = set(_subcommands())
     assert commands == set().union(*expected.values())

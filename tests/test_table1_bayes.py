@@ -216,3 +216,35 @@ def test_the_fit_leaves_out_views_of_classes_the_classifier_never_saw():
     t = fit_temperature(scores[keep], truth[keep])
     assert 0.2 < t < 5                                # not the search's bound e^4
     assert fit_temperature(scores, truth) > 50        # what the unseen views would do
+
+
+def test_planner_choice_picks_on_one_set_and_tests_on_another(runs, tmp_path):
+    """egoloc planner-choice on the TINY Bayes run: the chosen candidate is set A's best;
+    set B's fixed action is the run's recorded action replayed on those episodes; a chosen
+    Table 1 planner replays its own test row exactly; an RRPF run is refused."""
+    from egoloc.episode import TABLE1_ACTIONS
+    from egoloc.experiments import planner_choice
+    from egoloc.experiments.table1_cells import fixed_path, robot_of
+    from egoloc.planners import FixedAction
+    choice = planner_choice.ChoiceConfig(("ws806",), "gcn", n_choice=6, n_confirm=8)
+    paths = dict(runs_root=str(runs / "train"), data_root=str(runs / "data"),
+                 runner=Runner(1))
+    text = planner_choice.run(choice, str(runs / "bayes"), out=str(tmp_path / "c"), **paths)
+    [r] = json.loads((tmp_path / "c" / "choice.json").read_text())
+    assert set(r["set_a"]) == set(planner_choice.CANDIDATES)
+    best = max(r["set_a"].values())
+    assert r["set_a"][r["chosen"]] == best
+    assert r["chosen"] == next(c for c in planner_choice.CANDIDATES if r["set_a"][c] == best)
+    robot = robot_of(BAYES, "ws806", "gcn", str(runs / "train"), str(runs / "bayes"))
+    action = json.loads(open(fixed_path(str(runs / "bayes"), "ws806", "gcn")).read())["action"]
+    assert 0 <= action < len(TABLE1_ACTIONS)
+    robot.planner = FixedAction(action)
+    starts = common.start_poses(robot.ws, 8, BAYES.seed, "confirm_starts")
+    fixed = [robot.episode(starts[i], "active", common.stream(BAYES.seed, "confirm_episode", i),
+                           episode_index=i).success for i in range(8)]
+    assert r["set_b"]["fixed"] == pytest.approx(100 * np.mean(fixed))
+    if r["chosen"] in ("active", "improved", "lookahead"):
+        assert r["test_equals_table1_row"] is True
+    assert "| ws806 |" in text
+    with pytest.raises(ValueError, match="reads a Bayes run"):
+        planner_choice.run(choice, str(runs / "rrpf"), out=str(tmp_path / "d"), **paths)
