@@ -4,7 +4,7 @@ PIP     := .venv/bin/pip
 export NUMBA_CACHE_DIR := $(CURDIR)/.numba_cache
 export MPLBACKEND := Agg
 
-.PHONY: venv test test-all demo reproduce bench speedup walkthrough docs clean
+.PHONY: venv test test-all demo reproduce bench soak speedup walkthrough docs clean
 
 # make reproduce QUICK=1: the smoke version (small datasets and episode counts);
 # FORCE=1 replaces results that were made with other settings
@@ -57,6 +57,10 @@ reproduce: venv
 BASELINE ?= c198c95
 bench: venv
 	$(PY) -m egoloc bench $(if $(BASELINE),--baseline $(BASELINE))
+
+# a million actions, the env under SubprocVecEnv, processes sharing cores (about 35 min; not CI)
+soak: venv
+	$(PY) -m egoloc soak
 
 # wall time of reproduce from nothing: --jobs 1, every core, a 2-worker Dask LocalCluster
 speedup: venv

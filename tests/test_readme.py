@@ -18,7 +18,8 @@ DOCS = ROOT / "docs"
 # The pages whose figures are checked: the README and every results page of docs/.
 RESULTS_PAGES = ("README.md", "docs/table1.md", "docs/planners.md", "docs/policy-study.md",
                  "docs/histogram.md", "docs/long-walks.md", "docs/kidnapping.md",
-                 "docs/speed.md", "docs/coarseness.md", "docs/filters.md", "docs/README.md")
+                 "docs/speed.md", "docs/coarseness.md", "docs/filters.md", "docs/soak.md",
+                 "docs/README.md")
 # Numbers in prose that are neither results nor settings of a config.
 NOT_RESULTS = {"2025": "the paper's year", "130": "the exit status after Ctrl-C",
                "270": "the node feature length, 10 labels x 3 sizes x 9 locations"}
@@ -60,12 +61,15 @@ def settings():
     from egoloc.experiments.headroom import HeadroomConfig
     from egoloc.experiments.kidnap import KidnapConfig
     from egoloc.experiments.longterm import LongtermConfig
+    from egoloc.experiments.fusion import FusionConfig
+    from egoloc.experiments.planner_choice import ChoiceConfig
     from egoloc.experiments.policy_study import StudyConfig
+    from egoloc.experiments.soak import SoakConfig
     from egoloc.experiments.table1 import Table1Config
     from egoloc.experiments.train import TrainConfig
     found = set()
     for cls in (Table1Config, DatasetConfig, TrainConfig, HeadroomConfig, KidnapConfig,
-                LongtermConfig, StudyConfig):
+                LongtermConfig, StudyConfig, SoakConfig, FusionConfig, ChoiceConfig):
         for field in dataclasses.fields(cls):
             default = field.default if field.default is not dataclasses.MISSING else (
                 field.default_factory() if field.default_factory is not dataclasses.MISSING

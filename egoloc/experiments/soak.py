@@ -51,6 +51,8 @@ PARTS = ("robot", "env", "cores")
 MEMORY_LIMIT_MB = 50.0    # resident growth allowed after the first moment
 TIME_LIMIT = 1.10         # last tenth: long-running probe / fresh probe at most this
 CORES_LIMIT = 1.30        # processes at once: each probe within this of one alone
+CORES_SECONDS = 8.0       # the cores part: each probe process's timed window (s)
+CORES_PROBE_EPISODES = 60 # and the episodes of each of its repetitions
 
 
 @dataclass(frozen=True)
@@ -347,39 +349,67 @@ def soak_env(cfg, runs_root, progress=True):
 def _probe_command(cfg, runs_root, threads):
     return ([sys.executable, "-m", "egoloc", "soak", cfg.workspace, "--part", "probe",
              "--runs", runs_root, "--classifier", cfg.classifier,
-             "--probe-episodes", str(cfg.probe_episodes), "--seed", str(cfg.seed)],
+             "--probe-episodes", str(CORES_PROBE_EPISODES), "--seed", str(cfg.seed)],
             {**os.environ, "EGOLOC_THREADS": str(threads)})
 
 
-def probe_command(cfg, runs_root):
-    """``egoloc soak --part probe``: this process's probe (the robot with a fresh NNQL
-    planner), warmed up by one probe first; one JSON line."""
+def probe_command(cfg, runs_root, seconds=CORES_SECONDS):
+    """``egoloc soak --part probe``: the robot (a fresh NNQL planner) warmed up by one probe
+    says "ready" and waits for a line on stdin, then repeats the probe for ``seconds``;
+    returns one JSON line, each repetition's wall-clock start and end (``time.time``) and ms
+    per viewpoint."""
     robot = robot_of(cfg, runs_root)
     probe(robot, cfg)
-    ms, outcomes = probe(robot, cfg)
-    return json.dumps({"probe_ms": round(1000.0 * ms, 4), "outcomes": outcomes,
-                       "pid": os.getpid()})
+    print("ready", flush=True)
+    sys.stdin.readline()
+    reps, until = [], time.time() + seconds
+    while time.time() < until:
+        t0 = time.time()
+        ms, _ = probe(robot, cfg)
+        reps.append((t0, time.time(), 1000.0 * ms))
+    return json.dumps({"reps": reps, "pid": os.getpid()})
+
+
+def _probe_round(cmd, env, n):
+    """``n`` probe commands started together, told to go once all are ready: each one's mean
+    ms per viewpoint over its repetitions that lie wholly inside the window where all ran."""
+    procs = [subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True) for _ in range(n)]
+    try:
+        for p in procs:
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"a probe process failed before its probe: {cmd}")
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        reps = [json.loads(p.communicate()[0].strip().splitlines()[-1])["reps"] for p in procs]
+    finally:
+        for p in procs:
+            p.kill() if p.poll() is None else None
+    if any(p.returncode for p in procs):
+        raise RuntimeError(f"a probe process failed: {cmd}")
+    lo, hi = max(r[0][0] for r in reps), min(r[-1][1] for r in reps)
+    inside = [[ms for a, b, ms in r if a >= lo and b <= hi] or [r[0][2]] for r in reps]
+    return [float(np.mean(x)) for x in inside]
 
 
 def soak_cores(cfg, runs_root):
-    """Part ``cores``: each probe command's ms per viewpoint alone and with ``cores()`` of
-    them at once, with the thread limits (1) and without them (one per core)."""
+    """Part ``cores``: the probe command's ms per viewpoint with ``cores()`` of them at once,
+    against one alone just before and just after (their mean), with the thread limits (1)
+    and without them (one per core)."""
     from egoloc.jobs import cores
     n = cores()
-    result = {"cores": n}
+    result = {"cores": n, "seconds": CORES_SECONDS, "probe_episodes": CORES_PROBE_EPISODES}
     for label, threads in (("limited", 1), ("unlimited", n)):
         cmd, env = _probe_command(cfg, runs_root, threads)
-        alone = json.loads(subprocess.run(cmd, env=env, check=True, capture_output=True,
-                                          text=True).stdout.strip().splitlines()[-1])
-        procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True)
-                 for _ in range(n)]
-        together = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
-        if any(p.returncode for p in procs):
-            raise RuntimeError(f"a probe process failed: {cmd}")
-        result[label] = {"threads": threads, "alone_ms": alone["probe_ms"],
-                         "together_ms": [t["probe_ms"] for t in together],
-                         "worst_ratio": round(max(t["probe_ms"] for t in together)
-                                              / alone["probe_ms"], 4)}
+        before = _probe_round(cmd, env, 1)[0]
+        together = _probe_round(cmd, env, n)
+        after = _probe_round(cmd, env, 1)[0]
+        alone = (before + after) / 2
+        result[label] = {"threads": threads, "alone_ms": round(alone, 4),
+                         "alone_before_after_ms": [round(before, 4), round(after, 4)],
+                         "together_ms": [round(t, 4) for t in together],
+                         "worst_ratio": round(max(together) / alone, 4)}
     return result
 
 
@@ -453,6 +483,7 @@ def markdown(metrics, cfg):
     lines += [f"| {k} | {'yes' if ok else '**no**'} |" for k, ok in verdicts(metrics).items()]
     r = metrics.get("robot")
     if r:
+        ratios = r["probe_over_fresh"]
         lines += ["", f"Robot: {r['n_actions']} actions in {r['segments']} segments, "
                   f"{r['kidnappings']} kidnappings, {r['n_checks']} checks.", "",
                   "| count | value |", "|---|---|"]
@@ -461,6 +492,8 @@ def markdown(metrics, cfg):
         lines += [f"| resident memory at the first moment (MB) | {r['resident_first_mb']} |",
                   f"| resident growth after it (MB) | {r['resident_growth_mb']} |",
                   f"| probe / fresh process, last tenth | {r['probe_over_fresh_last_tenth']} |",
+                  f"| probe / fresh process, every moment: median (least, greatest) | "
+                  f"{np.median(ratios):.3f} ({min(ratios):.3f}, {max(ratios):.3f}) |",
                   "", "Every moment: [moments.csv](moments.csv); picture: soak.png."]
     e = metrics.get("env")
     if e:
