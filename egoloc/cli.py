@@ -184,6 +184,10 @@ COMMANDS = (
          "commanded heading shift without particles, by the paper's reciprocal-rank rule and "
          "by Bayes (a temperature fit on the other fold's views), paired; the kinds of the "
          "RRPF's errors; both filters' calibration."),
+        ("fusion-summary", "one table of several fusion runs -> runs/fusion/summary.md",
+         "egoloc fusion", "`egoloc fusion` folders, each of a preset, classifier and policy",
+         "Per folder: the RRPF's and the Bayesian filter's top-1 at the last viewpoint, "
+         "their exact McNemar p and their NLL of the true class there."),
     )),
     ("benchmarks", (
         ("bench", "per-cycle and component timings -> runs/bench/", "nothing",
@@ -562,6 +566,11 @@ def cmd_fusion(args):
     return fusion.run(config, out=args.out, runs_root=args.runs)
 
 
+def cmd_fusion_summary(args):
+    from egoloc.experiments import fusion
+    return fusion.summary(args.dirs, args.out).rstrip() + f"\n-> {args.out}"
+
+
 def cmd_filter_ablation(args):
     from egoloc.bench.lab_rrpf import ablation
     top1 = ablation(args.workspace, n_episodes=args.n_episodes, seed=args.seed)
@@ -876,6 +885,12 @@ def build_parser():
     fu.add_argument("--runs", default=TRAINED, help="trained classifiers")
     fu.add_argument("--out", help="folder (default runs/fusion/WS[-CLASSIFIER][-random])")
     fu.set_defaults(func=cmd_fusion)
+
+    fs = _add_command(sub, "fusion-summary")
+    fs.add_argument("dirs", metavar="DIR", nargs="+", help="a finished egoloc fusion folder")
+    fs.add_argument("--out", default="runs/fusion/summary.md",
+                    help="the table's file (default runs/fusion/summary.md)")
+    fs.set_defaults(func=cmd_fusion_summary)
     return p
 
 

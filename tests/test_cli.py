@@ -101,7 +101,8 @@ def test_every_command_is_in_exactly_one_group_in_order(capsys):
                 "studies": {"longterm", "parting", "walks", "study", "headroom",
                             "planner-choice", "kidnap", "sweep",
                             "coarseness", "peer", "learning-curve", "histogram-study",
-                            "histogram-fit", "filter-ablation", "fusion"},
+                            "histogram-fit", "filter-ablation", "fusion",
+                            "fusion-summary"},
                 "benchmarks": {"bench", "soak", "speedup"},
                 "data": {"dataset", "export", "train"},
                 "maintenance": {"docs"}}

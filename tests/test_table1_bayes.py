@@ -202,7 +202,7 @@ def test_reproduce_takes_the_filter(monkeypatch):
 
 
 def test_the_fit_leaves_out_views_of_classes_the_classifier_never_saw():
-    from egoloc.experiments.fusion import fit_temperature
+    from egoloc.experiments.fusion import fit_temperature, fitted_views, fold_temperatures
     from egoloc.histogram import UNSEEN
     rng = np.random.default_rng(0)
     truth = rng.integers(0, 5, 400)
@@ -210,12 +210,15 @@ def test_the_fit_leaves_out_views_of_classes_the_classifier_never_saw():
     scores[np.arange(400), truth] += 2.0
     scores[:, 4] = UNSEEN                             # a class without training views
     truth[:3] = -1                                    # views outside every class
-    keep = table1_temperature.fitted_views(scores, truth)
+    keep = fitted_views(scores, truth)
     assert not keep[:3].any() and not keep[truth == 4].any()
     assert keep[(truth >= 0) & (truth != 4)].all()
     t = fit_temperature(scores[keep], truth[keep])
     assert 0.2 < t < 5                                # not the search's bound e^4
     assert fit_temperature(scores, truth) > 50        # what the unseen views would do
+    # egoloc fusion's two folds (episodes of 4 views) leave them out too
+    folds = fold_temperatures(scores.reshape(100, 4, 5), truth.reshape(100, 4))
+    assert all(0.2 < f < 5 for f in folds)
 
 
 def test_planner_choice_picks_on_one_set_and_tests_on_another(runs, tmp_path):

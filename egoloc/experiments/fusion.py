@@ -117,12 +117,28 @@ def fit_temperature(scores, true_class):
     return float(np.exp(minimize_scalar(nll, bounds=(-4.0, 4.0), method="bounded").x))
 
 
+def fitted_views(scores, truth):
+    """(n,) bool: the views a temperature fit uses, those in a place class whose true class
+    the classifier scores: a class the histogram saw no training view of scores
+    ``histogram.UNSEEN`` (likelihood 0 at every temperature; its NLL would drive T to the
+    search's bound), and a view outside every class has no true class."""
+    from egoloc.histogram import UNSEEN
+    inside = truth >= 0
+    true_score = np.where(inside, scores[np.arange(len(truth)), np.maximum(truth, 0)], UNSEEN)
+    return inside & (true_score > UNSEEN / 2)
+
+
 def fold_temperatures(scores, truth):
     """The temperature of each of the two folds (episode index mod 2), fit on the single views
-    of the other fold: (T of fold 0, T of fold 1)."""
+    of the other fold (``fitted_views`` of them): (T of fold 0, T of fold 1)."""
     folds = np.arange(len(scores)) % 2
-    return [fit_temperature(scores[folds != f].reshape(-1, scores.shape[-1]),
-                            truth[folds != f].reshape(-1)) for f in (0, 1)]
+    temperatures = []
+    for f in (0, 1):
+        s = scores[folds != f].reshape(-1, scores.shape[-1])
+        y = truth[folds != f].reshape(-1)
+        keep = fitted_views(s, y)
+        temperatures.append(fit_temperature(s[keep], y[keep]))
+    return temperatures
 
 
 def particle_mass(cls, n_classes):
@@ -434,3 +450,40 @@ def reliability_figure(by_view, cfg, path):
     ax2.legend(fontsize=7)
     fig.tight_layout()
     viz.save(fig, path, dpi=110)
+
+
+def summary(folders, out="runs/fusion/summary.md"):
+    """``egoloc fusion-summary``: one row per fusion folder (preset, classifier, policy): the
+    two filters' top-1 at the last viewpoint with the exact McNemar p, and their NLL of the
+    true class there (the RRPF's tempered); written to ``out``; returns the text."""
+    import json
+    rows = []
+    for folder in folders:
+        try:
+            with open(os.path.join(folder, "fusion.json")) as f:
+                r = json.load(f)
+            with open(os.path.join(folder, "config.json")) as f:
+                c = json.load(f)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{folder} holds no finished egoloc fusion run ({e})") from None
+        cal = r["calibration_last_view"]
+        rows.append((c["workspace"], c["classifier"], c.get("policy", "fixed"),
+                     100 * r["top1"]["rrpf"], 100 * r["top1"]["Bayesian particle filter"],
+                     r["p_vs_rrpf"]["Bayesian particle filter"],
+                     cal["RRPF, tempered softmax of its class scores"]["nll"],
+                     cal["Bayesian particle filter"]["nll"]))
+    lines = ["# The two filters on the same validation views", "",
+             "Top-1 (%) at the last of 4 viewpoints and the exact McNemar p of the Bayesian "
+             "particle filter against the RRPF; NLL of the true class there (the RRPF's class "
+             "scores tempered on the other fold). Fixed: the classifier's best fixed action "
+             "of Table 1; random: random actions of Table 1's set.", "",
+             "| preset | classifier | policy | RRPF | Bayesian PF | p | NLL, RRPF tempered | "
+             "NLL, Bayesian PF |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {w} | {k} | {p} | {a:.1f} | {b:.1f} | {pv:.2g} | {na:.3f} | {nb:.3f} |"
+              for w, k, p, a, b, pv, na, nb in sorted(rows)]
+    below = sum(nb < na for *_, na, nb in rows)
+    lines += ["", f"The Bayesian filter's NLL is below the RRPF's in {below} of {len(rows)} "
+              f"rows.", ""]
+    text = "\n".join(lines)
+    write_text(out, text)
+    return text

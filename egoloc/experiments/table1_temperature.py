@@ -56,24 +56,13 @@ def validation_views(robot, cfg):
     return np.array(scores, np.float64), robot.places.classify(poses)
 
 
-def fitted_views(scores, truth):
-    """(n,) bool: the views the fit uses, those in a place class whose true class the
-    classifier scores: a class the histogram saw no training view of scores
-    ``histogram.UNSEEN`` (likelihood 0 at every temperature; its NLL would drive T to the
-    search's bound), and a view outside every class has no true class."""
-    from egoloc.histogram import UNSEEN
-    inside = truth >= 0
-    true_score = np.where(inside, scores[np.arange(len(truth)), np.maximum(truth, 0)], UNSEEN)
-    return inside & (true_score > UNSEEN / 2)
-
-
 def temperature_job(cfg, ws_name, clf_name, runs_root, out, rebuild=True):
     """Fit the Bayes filter's temperature of one (workspace, classifier) on the validation
     views (``validation_views``) and record it; returns (the record, its seconds). A record
     of the same settings and classifier is reused; a damaged one is announced and refit (an
     error without ``rebuild``)."""
     from dataclasses import replace
-    from egoloc.experiments.fusion import fit_temperature, log_softmax
+    from egoloc.experiments.fusion import fit_temperature, fitted_views, log_softmax
     from egoloc.experiments.table1_cells import reused_record, robot_of
     robot = robot_of(replace(cfg, filter="rrpf", n_particles=1), ws_name, clf_name, runs_root)
     expect = temperature_expect(cfg, robot.classifier)
