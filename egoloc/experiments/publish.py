@@ -40,7 +40,10 @@ PUBLISHED = (
     "kidnap/*/recovery.png",
     "speedup/speedup.md",                     # egoloc speedup
     "headroom/*/headroom.md",                 # egoloc headroom
-    "fusion/*/fusion.md",                     # egoloc fusion WS
+    "fusion/*/fusion.md",                     # egoloc fusion WS [--classifier C] [--policy P]
+    "fusion/*/reliability.png",
+    "fusion/summary.md",                      # egoloc fusion-summary runs/fusion/*
+    "planner_choice/*/choice.md",             # egoloc planner-choice
     "histogram_study/*-study.md",             # the histogram study
     "histogram_study/*-curve.png",
     "histogram_fit/*-fit-budget.md",          # the histogram's fit budget
