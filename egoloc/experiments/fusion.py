@@ -466,21 +466,26 @@ def summary(folders, out="runs/fusion/summary.md"):
                 c = json.load(f)
         except (OSError, ValueError) as e:
             raise ValueError(f"{folder} holds no finished egoloc fusion run ({e})") from None
-        cal = r["calibration_last_view"]
+        cal, top = r["calibration_last_view"], r["top1"]
+        free = [f"{100 * top[k]:.1f}" if k in top else ""
+                for k in ("paper's rule, no particles", "Bayes, no particles")]
         rows.append((c["workspace"], c["classifier"], c.get("policy", "fixed"),
-                     100 * r["top1"]["rrpf"], 100 * r["top1"]["Bayesian particle filter"],
-                     r["p_vs_rrpf"]["Bayesian particle filter"],
+                     100 * top["rrpf"], 100 * top["Bayesian particle filter"],
+                     r["p_vs_rrpf"]["Bayesian particle filter"], *free,
                      cal["RRPF, tempered softmax of its class scores"]["nll"],
                      cal["Bayesian particle filter"]["nll"]))
     lines = ["# The two filters on the same validation views", "",
              "Top-1 (%) at the last of 4 viewpoints and the exact McNemar p of the Bayesian "
-             "particle filter against the RRPF; NLL of the true class there (the RRPF's class "
-             "scores tempered on the other fold). Fixed: the classifier's best fixed action "
-             "of Table 1; random: random actions of Table 1's set.", "",
-             "| preset | classifier | policy | RRPF | Bayesian PF | p | NLL, RRPF tempered | "
-             "NLL, Bayesian PF |", "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {w} | {k} | {p} | {a:.1f} | {b:.1f} | {pv:.2g} | {na:.3f} | {nb:.3f} |"
-              for w, k, p, a, b, pv, na, nb in sorted(rows)]
+             "particle filter against the RRPF; under the fixed turn also the particle-free "
+             "fusions of the same views by the paper's rule and by Bayes; NLL of the true "
+             "class there (the RRPF's class scores tempered on the other fold). Fixed: the "
+             "classifier's best fixed action of Table 1; random: random actions of Table 1's "
+             "set.", "",
+             "| preset | classifier | policy | RRPF | Bayesian PF | p | paper's rule, no "
+             "particles | Bayes, no particles | NLL, RRPF tempered | NLL, Bayesian PF |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {w} | {k} | {p} | {a:.1f} | {b:.1f} | {pv:.2g} | {fr} | {fb} | {na:.3f} | "
+              f"{nb:.3f} |" for w, k, p, a, b, pv, fr, fb, na, nb in sorted(rows)]
     below = sum(nb < na for *_, na, nb in rows)
     lines += ["", f"The Bayesian filter's NLL is below the RRPF's in {below} of {len(rows)} "
               f"rows.", ""]
