@@ -46,18 +46,21 @@ class ChoiceConfig:
             raise ValueError("n_choice and n_confirm must be >= 1")
 
 
-def _planner(robot, name, cfg, table1_dir, ws_name, clf_name, data_root):
-    """Give ``robot`` the candidate ``name`` (or "fixed") of the run in ``table1_dir``."""
+def _planner(robot, name, cfg, table1_dir, ws_name, clf_name, data_root, cache):
+    """Give ``robot`` the candidate ``name`` (or "fixed") of the run in ``table1_dir``;
+    ``cache`` (a dict) keeps the classifier's scores of its training views between calls."""
     from egoloc.experiments.table1_cells import set_planner, train_config
     if not name.startswith("infogain"):
         return set_planner(robot, name, cfg, table1_dir, ws_name, clf_name)
     from egoloc import dataset
     from egoloc.planners.infogain import InfoGainPlanner
     set_planner(robot, "lookahead", cfg, table1_dir, ws_name, clf_name)
-    ds = dataset.get(train_config(cfg, ws_name, clf_name).dataset_config(), root=data_root,
-                     progress=False)
+    if "scores" not in cache:
+        ds = dataset.get(train_config(cfg, ws_name, clf_name).dataset_config(),
+                         root=data_root, progress=False)
+        cache["scores"] = robot.classifier.scores_batch(ds.train.maps)
     robot.planner = InfoGainPlanner.from_lookahead(
-        robot.planner, robot.classifier.scores_batch(ds.train.maps), robot.pf.temperature,
+        robot.planner, cache["scores"], robot.pf.temperature,
         horizon=int(name.rsplit("-", 1)[1]))
 
 
@@ -82,16 +85,16 @@ def preset_job(choice, ws_name, table1_dir, runs_root, data_root):
 
     set_a = start_poses(robot.ws, choice.n_choice, cfg.seed, "choice_starts")
     set_b = start_poses(robot.ws, choice.n_confirm, cfg.seed, "confirm_starts")
-    on_a = {}
+    on_a, cache = {}, {}
     for name in CANDIDATES:
-        _planner(robot, name, cfg, table1_dir, ws_name, clf, data_root)
+        _planner(robot, name, cfg, table1_dir, ws_name, clf, data_root, cache)
         on_a[name] = _successes(robot, set_a, cfg.seed, "choice_episode")
     chosen = max(CANDIDATES, key=lambda n: (on_a[n].mean(), -CANDIDATES.index(n)))
     on_b = {}
     for name in (chosen, "fixed"):
-        _planner(robot, name, cfg, table1_dir, ws_name, clf, data_root)
+        _planner(robot, name, cfg, table1_dir, ws_name, clf, data_root, cache)
         on_b[name] = _successes(robot, set_b, cfg.seed, "confirm_episode")
-    _planner(robot, chosen, cfg, table1_dir, ws_name, clf, data_root)
+    _planner(robot, chosen, cfg, table1_dir, ws_name, clf, data_root, cache)
     test = _successes(robot, start_poses(robot.ws, cfg.n_test_episodes, cfg.seed,
                                          "test_starts"), cfg.seed, "test_episode")
     rows = _table1_rows(table1_dir, ws_name, clf)
