@@ -140,8 +140,8 @@ def markdown(records, choice, table1_dir):
     for r in records:
         b, f = r["set_b"][r["chosen"]], r["set_b"]["fixed"]
         lines.append(f"| {r['workspace']} | {b:.1f} | {f:.1f} | {b - f:+.1f} | "
-                     f"{r['set_b_p']:.2g} | {r['test']:.1f} | {r['test_fixed']:.1f} | "
-                     f"{r['test'] - r['test_fixed']:+.1f} | {r['test_p']:.2g} |")
+                     f"{r['set_b_p']:.3g} | {r['test']:.1f} | {r['test_fixed']:.1f} | "
+                     f"{r['test'] - r['test_fixed']:+.1f} | {r['test_p']:.3g} |")
     lines += ["", f"The chosen planner beats the best fixed action on set B (p < {ALPHA:g}) on "
               f"{n_won} of {len(records)} presets.", ""]
     return "\n".join(lines)
