@@ -72,7 +72,7 @@ def _cell(cfg, ws_name, clf_name, runs_root, table1_dir, out):
     from egoloc.experiments.table1_cells import robot_of, test_episode
     from egoloc.fileio import atomic
     t0 = time.perf_counter()
-    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    robot = robot_of(cfg, ws_name, clf_name, runs_root, table1_dir)
     load_planner(table1_dir, ws_name, clf_name, robot.classifier)   # the run's classifier?
     env = ActiveLocalizationEnv(robot=robot, obs_dtype=np.float32, seed=cfg.seed)
     model = silent(PPO("MlpPolicy", env, seed=cfg.seed, verbose=0, device="cpu", **PPO_PARAMS))
@@ -80,7 +80,7 @@ def _cell(cfg, ws_name, clf_name, runs_root, table1_dir, out):
     with atomic(model_path(out, ws_name, clf_name)) as tmp:
         model.save(tmp)
     t1 = time.perf_counter()
-    robot = robot_of(cfg, ws_name, clf_name, runs_root)
+    robot = robot_of(cfg, ws_name, clf_name, runs_root, table1_dir)
     robot.planner = SB3Planner(model)
     success = []
     for i in range(cfg.n_test_episodes):
