@@ -22,6 +22,7 @@ PUBLISHED = (
     "table1-bayes/table1.md",                 # egoloc reproduce --filter bayes
     "table1-lattice/table1.md",               # egoloc reproduce --workspaces REC,... --out runs/table1-lattice
     "sb3_peer/peer.md",                       # egoloc peer
+    "sb3_peer-bayes/peer.md",                 # egoloc peer --table1 runs/table1-bayes --out runs/sb3_peer-bayes
     "bench/summary.md",                       # egoloc bench
     "bench/baseline.md",
     "bench/planners.md",
