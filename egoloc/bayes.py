@@ -41,11 +41,12 @@ from egoloc.rrpf import ParticleFilterBase
 
 
 @njit(cache=True, error_model="numpy")
-def weigh_kernel(logw, cls, loglik, mass):
+def weigh_kernel(logw, cls, loglik, mass, w):
     """The measurement update in place: logw[i] += loglik[cls[i]] (-inf where cls[i] < 0),
-    then normalised in log space (sum exp(logw) = 1); mass[k] = the weight of class k's
-    particles. Returns the effective sample size 1 / sum w^2, or 0 when every weight vanished
-    (logw then all -inf, mass 0)."""
+    then normalised in log space (sum exp(logw) = 1); w[i] = exp(logw[i]) (what
+    ``resample_kernel`` resamples by); mass[k] = the weight of class k's particles. Returns
+    the effective sample size 1 / sum w^2, or 0 when every weight vanished (logw then all
+    -inf, mass 0, w not written)."""
     n = logw.shape[0]
     top = -np.inf
     for i in range(n):
@@ -64,25 +65,27 @@ def weigh_kernel(logw, cls, loglik, mass):
     for i in range(n):
         v = logw[i] - shift
         logw[i] = v
-        w = math.exp(v)
-        sq += w * w
+        wi = math.exp(v)
+        w[i] = wi
+        sq += wi * wi
         k = cls[i]
         if k >= 0:
-            mass[k] += w
+            mass[k] += wi
     return 1.0 / sq
 
 
 @njit(cache=True, error_model="numpy")
-def resample_kernel(particles, spare, cls, cls_out, u0):
-    """Systematic resampling by the weights exp(particles[4]): copy j (into ``spare``,
-    ``cls_out``) is particle min(last, first i with cum[i] > (u0 + j) total / n), cum the
-    running sum of the weights, total its last value, ``last`` the last particle of positive
-    weight; every copy gets log-weight -log n."""
+def resample_kernel(particles, spare, cls, cls_out, u0, weights):
+    """Systematic resampling by the weights ``weights`` = exp(particles[4]) (as
+    ``weigh_kernel`` leaves them): copy j (into ``spare``, ``cls_out``) is particle min(last,
+    first i with cum[i] > (u0 + j) total / n), cum the running sum of the weights, total its
+    last value, ``last`` the last particle of positive weight; every copy gets log-weight
+    -log n."""
     n = particles.shape[1]
     cum = np.empty(n)
     total, last = 0.0, -1
     for i in range(n):
-        w = math.exp(particles[4, i])
+        w = weights[i]
         total += w
         cum[i] = total
         if w > 0.0:
@@ -195,6 +198,7 @@ class BayesPF(ParticleFilterBase):
             self._log_prior = np.log(prior / prior.sum())
         self.class_prior = class_prior
         self._mass = np.empty(self.n_classes)
+        self._w = np.empty(self.n)             # the weights of the last weighing
         self._mass_fresh = False
         self.n_resampled = 0
         self.last_ess = float(self.n)          # ESS of the last update, before resampling
@@ -263,14 +267,14 @@ class BayesPF(ParticleFilterBase):
     def _update_once(self, loglik):
         """One weighing + (maybe) resampling; False when every weight vanished."""
         u0 = float(self._draw("uniform", 1)[0])
-        ess = weigh_kernel(self._particles[4], self._cls, loglik, self._mass)
+        ess = weigh_kernel(self._particles[4], self._cls, loglik, self._mass, self._w)
         if ess == 0.0:
             self._mass_fresh = False
             return False
         self.last_ess = ess
         self._mass_fresh = True
         if ess < self.resample_ess * self.n:
-            resample_kernel(self._particles, self._spare, self._cls, self._cls_q, u0)
+            resample_kernel(self._particles, self._spare, self._cls, self._cls_q, u0, self._w)
             self._particles, self._spare = self._spare, self._particles
             self._cls, self._cls_q = self._cls_q, self._cls
             self.n_resampled += 1

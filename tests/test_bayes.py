@@ -1,5 +1,6 @@
 """The Bayesian particle filter (egoloc.bayes): kernels against NumPy, posterior against an
 exact grid Bayes filter, the RRPF's observe, and paired episodes."""
+import math
 import zlib
 
 import numpy as np
@@ -50,18 +51,19 @@ def test_kernels_equal_the_numpy_update(tiny, resample_ess):
     ref, ref_cls, ref_ess, resampled = update_numpy(particles, cls, loglik, resample_ess, u0)
     assert resampled == (resample_ess == 1.0)
 
-    logw, mass = particles[4].copy(), np.empty(places.n_classes)
-    ess = weigh_kernel(logw, cls, loglik, mass)
+    logw, mass, weights = particles[4].copy(), np.empty(places.n_classes), np.empty(pf.n)
+    ess = weigh_kernel(logw, cls, loglik, mass, weights)
     weighed = particles.copy()
     weighed[4] = logw
     np.testing.assert_allclose(ess, ref_ess, rtol=1e-12)
     w = np.exp(logw)
+    np.testing.assert_array_equal(weights, [math.exp(v) for v in logw])   # libm's exp
     np.testing.assert_allclose(mass, np.bincount(cls[cls >= 0], w[cls >= 0],
                                                  places.n_classes), rtol=0, atol=1e-12)
     assert abs(mass.sum() - 1.0) < 1e-12 and (logw[cls < 0] == -np.inf).all()
     if resampled:
         out, out_cls = np.empty_like(particles), np.empty_like(cls)
-        resample_kernel(weighed, out, cls, out_cls, u0)
+        resample_kernel(weighed, out, cls, out_cls, u0, weights)
         np.testing.assert_array_equal(out_cls, ref_cls)
         np.testing.assert_array_equal(out[:4], ref[:4])
         np.testing.assert_allclose(out[4], ref[4], rtol=0, atol=1e-12)
