@@ -31,7 +31,7 @@ def test_the_checks_count_particles_in_walls_drives_through_them_and_nan(runs_ro
     ws, pf = robot.ws, robot.pf
     pf.reset(np.random.default_rng(0))
     before = pf._particles[:2].copy()
-    assert soak._check(robot, before, cfg) == {"particles_off_free": 0,
+    assert soak._check(robot, before) == {"particles_off_free": 0,
                                                "drives_through_walls": 0, "not_finite": 0,
                                                "dead_filters": 0}
     # a wall-crossing segment of at most 1.2 m, found by dense sampling
@@ -48,15 +48,15 @@ def test_the_checks_count_particles_in_walls_drives_through_them_and_nan(runs_ro
     wall = (x0 + (ix + 0.5) / inv_res, y0 + (iy + 0.5) / inv_res)
     alive = np.flatnonzero(pf._cls >= 0)
     before[:, alive[0]] = p
-    pf._particles[:2, alive[0]] = q[:, None][:, 0]
+    pf._particles[:2, alive[0]] = q
     pf._particles[0, alive[1:4]], pf._particles[1, alive[1:4]] = wall
     pf._particles[0, alive[4]] = np.nan
-    counts = soak._check(robot, before, cfg)
+    counts = soak._check(robot, before)
     assert counts["drives_through_walls"] >= 1
     assert counts["particles_off_free"] == 3 + 1        # the NaN one is on no free cell
     assert counts["not_finite"] >= 1
     pf._cls[:] = -1
-    assert soak._check(robot, before, cfg)["dead_filters"] == 1
+    assert soak._check(robot, before)["dead_filters"] == 1
 
 
 def test_a_small_soak_runs_clean_and_the_fresh_process_times_the_same_cycles(runs_root,

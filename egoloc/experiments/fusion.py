@@ -74,21 +74,6 @@ def pooled_top1(cls, score, n_classes, pooling):
     return int(np.argmax(np.bincount(cls[inside], weights=weights, minlength=n_classes)))
 
 
-class _RecordingClassifier:
-    """A classifier that keeps the scores of every map it scores (the views of an episode)."""
-
-    def __init__(self, classifier):
-        self.classifier, self.rows = classifier, []
-
-    def scores(self, emap):
-        s = self.classifier.scores(emap)
-        self.rows.append(np.array(s, np.float64))
-        return s
-
-    def __getattr__(self, name):
-        return getattr(self.classifier, name)
-
-
 def fuse(evidence, shift, n_bins):
     """(L, K) per-view evidence fused along a heading-bin shift of ``shift`` bins per step:
     (K,) scores of the final class, class id = cell x n_bins + bin."""
@@ -147,7 +132,7 @@ def particle_mass(cls, n_classes):
     return np.bincount(cls[cls >= 0], minlength=n_classes) / len(cls)
 
 
-def play(robot, recording, cfg, indices):
+def play(robot, cfg, indices):
     """The policy on validation episodes ``indices`` with the robot's filter: per-view scores
     (m, L, K), true classes (m, L), the filter's top-1 (m, L), its class scores (m, L, K) and
     particle mass per class (m, L, K) at every viewpoint, and the particles' (cls, score) at
@@ -158,18 +143,17 @@ def play(robot, recording, cfg, indices):
     starts = start_poses(robot.ws, cfg.n_episodes, seed, "check_starts")
     mode = "active" if cfg.policy == "fixed" else "passive"
     n_classes = robot.places.n_classes
-    states, masses = [], []
-    robot.trace = lambda scores, state: (states.append(state),
+    views, states, masses = [], [], []
+    robot.trace = lambda scores, state: (views.append(np.array(scores, np.float64)),
+                                         states.append(state),
                                          masses.append(particle_mass(robot.pf._cls,
                                                                      n_classes)))
-    scores, truth, top1, particles = [], [], [], []
+    truth, top1, particles = [], [], []
     try:
         for i in tqdm(indices, desc=f"{cfg.workspace} {type(robot.pf).__name__}",
                       unit="episode"):
-            recording.rows = []
             res = robot.episode(starts[i], mode, stream(seed, "check_episode", i),
                                 episode_index=int(i))
-            scores.append(np.stack(recording.rows))
             truth.append([c.true_class for c in res.cycles])
             top1.append([c.top1 for c in res.cycles])
             state = robot.pf.state()
@@ -177,7 +161,7 @@ def play(robot, recording, cfg, indices):
     finally:
         robot.trace = None
     shape = (len(indices), robot.n_cycles, n_classes)
-    return (np.stack(scores), np.array(truth), np.array(top1),
+    return (np.array(views).reshape(shape), np.array(truth), np.array(top1),
             np.array(states).reshape(shape), np.array(masses).reshape(shape), particles)
 
 
@@ -193,10 +177,9 @@ def record_episodes(cfg, runs_root="runs/train"):
     from egoloc.planners import FixedAction
     table1 = Table1Config()
     robot = robot_of(table1, cfg.workspace, cfg.classifier, runs_root)
-    recording = _RecordingClassifier(robot.classifier)
-    robot.classifier, robot.planner = recording, FixedAction(cfg.action)
+    robot.planner = FixedAction(cfg.action)
     everything = np.arange(cfg.n_episodes)
-    scores, truth, top1, states, masses, particles = play(robot, recording, cfg, everything)
+    scores, truth, top1, states, masses, particles = play(robot, cfg, everything)
     n_classes = robot.places.n_classes
     out = {"scores": scores, "truth": truth, "rrpf_top1": top1, "rrpf_states": states,
            "rrpf_mass": masses, "n_bins": robot.places.n_bins,
@@ -209,7 +192,7 @@ def record_episodes(cfg, runs_root="runs/train"):
         robot.pf = BayesPF(robot.ws, robot.places, table1.n_particles, seed=table1.seed,
                            temperature=temperature)
         mine = everything[everything % 2 == f]
-        seen, _, b_top1, b_states, _, _ = play(robot, recording, cfg, mine)
+        seen, _, b_top1, b_states, _, _ = play(robot, cfg, mine)
         if not np.array_equal(seen, scores[mine]):
             raise RuntimeError("the Bayesian filter's episodes saw other views than the RRPF's")
         out["bayes_top1"][mine], out["bayes_states"][mine] = b_top1[:, -1], b_states
@@ -219,7 +202,7 @@ def record_episodes(cfg, runs_root="runs/train"):
         for name, options in RRPF_VARIANTS.items():
             robot.pf = RRPF(robot.ws, robot.places, table1.n_particles, seed=table1.seed,
                             **options)
-            seen, _, v_top1, _, _, _ = play(robot, recording, cfg, everything)
+            seen, _, v_top1, _, _, _ = play(robot, cfg, everything)
             if not np.array_equal(seen, scores):
                 raise RuntimeError(f"the RRPF variant {name!r} saw other views")
             out["variants_top1"][name] = v_top1[:, -1]

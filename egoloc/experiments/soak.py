@@ -156,7 +156,7 @@ def fresh_probe(cfg, runs_root, planner_file):
     return result
 
 
-def _check(robot, before, cfg):
+def _check(robot, before):
     """Counts of what must never happen, after a move from particle state ``before``."""
     ws, pf = robot.ws, robot.pf
     x, y, c, s = pf._particles[:4]
@@ -241,7 +241,7 @@ def soak_robot(cfg, runs_root, out, progress=True):
             actions_window += 1
             if check:
                 n_checks += 1
-                for k, n in _check(robot, before, cfg).items():
+                for k, n in _check(robot, before).items():
                     counts[k] += n
                 counts["robot_off_free"] += int(not ws.is_free(pose[0], pose[1]))
                 counts["not_finite"] += int(not np.isfinite(pose).all())
@@ -253,14 +253,13 @@ def soak_robot(cfg, runs_root, out, progress=True):
     bar.close()
     os.remove(planner_file)
     mem = [m["resident_mb"] for m in moments]
-    tail = moments[-max(1, len(moments) // 10):]
     ratios = [m["probe_ms"] / m["fresh_probe_ms"] for m in moments]
     metrics = {"n_actions": actions, "n_checks": n_checks, "kidnappings": kidnaps,
                "segments": segment, **counts,
                "resident_first_mb": mem[0], "resident_growth_mb": round(max(mem) - mem[0], 2),
                "probe_over_fresh": [round(r, 4) for r in ratios],
                "probe_over_fresh_last_tenth": round(float(np.mean(
-                   [m["probe_ms"] / m["fresh_probe_ms"] for m in tail])), 4),
+                   ratios[-max(1, len(ratios) // 10):])), 4),
                "same_outcomes_every_moment": all(m["same_outcomes"] for m in moments)}
     return metrics, moments
 

@@ -89,7 +89,7 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True, pair_w
             for clf in config.classifiers:
                 claim_output(classifiers.run_dir(ws, clf, root=runs_root),
                              train_config(config, ws, clf), force)
-    finished = [None if force else finished_run(config, out) for config, out, _, _ in plans]
+    finished = [None if force else finished_run(out) for _, out, _, _ in plans]
     if all(m is not None for m in finished):        # made by the command this one waited for
         for p, m in enumerate(finished):
             if written is not None:
@@ -189,28 +189,25 @@ def run_many(plans, force=False, runner=None, written=None, rebuild=True, pair_w
     return metrics
 
 
-def finished_run(config, out):
-    """The metrics of the run of ``config`` in ``out`` when another command finished it while
-    this one waited for the folder (``locks.waited_since``): its files complete, of these
-    settings and results version, table1.md written last and after the wait began; else
-    None (then this command makes the run itself)."""
+def finished_run(out):
+    """The metrics of the run in ``out`` when another command finished it while this one
+    waited for the folder (``locks.waited_since``): its files complete, of this results
+    version, table1.md written last and after the wait began; else None (then this command
+    makes the run itself). Its settings are the run's own: ``claim_output`` checked them."""
     import json
-    from egoloc.experiments.common import results_version, settings_differ
+    from egoloc.experiments.common import results_version
     since = locks.waited_since(out)
-    files = {n: os.path.join(out, n) for n in ("config.json", "metrics.json", "episodes.csv",
-                                               "table1.md")}
+    files = {n: os.path.join(out, n) for n in ("metrics.json", "episodes.csv", "table1.md")}
     if since is None or not all(os.path.exists(f) for f in files.values()):
         return None
     try:
-        with open(files["config.json"]) as f:
-            saved = json.load(f)
         with open(files["metrics.json"]) as f:
             version = json.load(f).get("version")
     except (OSError, ValueError, AttributeError):
         return None
     last = os.path.getmtime(files["table1.md"])
-    if (settings_differ(saved, config, ignore=("workers",)) or version != results_version()
-            or last < since or last < os.path.getmtime(files["metrics.json"])):
+    if version != results_version() or last < since \
+            or last < os.path.getmtime(files["metrics.json"]):
         return None
     return summarise(load_rows(files["episodes.csv"]))
 
